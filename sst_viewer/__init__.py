@@ -1,0 +1,1 @@
+"""sst explorer: panels, heatmap, playback, off-screen figures and video."""
