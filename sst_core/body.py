@@ -103,9 +103,11 @@ class RestShape:
     floor_shift : torch.Tensor
         Vertical shift that puts the feet of the neutral pose on ``z = 0``, ``(B,)``.
     stride : torch.Tensor
-        Root height over the reference body's, ``(B,)``: motions' root translations are
-        scaled by it, so that a short body takes short steps and squats less deep, and
-        feet that stay on the floor for the reference body stay on it for every body.
+        Root height over the reference body's, ``(B,)``. A motion's vertical root
+        displacement is scaled by it, so that a short body squats less deep and feet that
+        stay on the floor for the reference body stay on it for every body. The
+        horizontal trajectory is kept as captured, so that an output and its ground truth
+        share it (a body with shorter legs may slide its feet a little).
     """
 
     vertices: torch.Tensor  # (B, V, 3)
@@ -334,7 +336,8 @@ class BodyModel:
             ``(B, J, 3)``.
         translation : torch.Tensor
             Root displacement from its rest position in metres for the reference body
-            (all phenotypes 0.5), scaled by ``rest.stride``, ``(B, 3)``.
+            (all phenotypes 0.5); its vertical part is scaled by ``rest.stride``,
+            ``(B, 3)``.
 
         Returns
         -------
@@ -346,8 +349,9 @@ class BodyModel:
         delta[..., :3, :3] = roma.rotvec_to_rotmat(rotvecs.float())
         bone_poses = rest.bone_poses.expand(batch, -1, -1, -1)
         # the root's delta is its world pose (anny's local-ref): keep its rest head
-        stride = rest.stride.expand(batch)[:, None]
-        delta[:, 0, :3, 3] = bone_poses[:, 0, :3, 3] + stride * translation.float()
+        translation = translation.float().clone()
+        translation[:, 2] *= rest.stride.expand(batch)
+        delta[:, 0, :3, 3] = bone_poses[:, 0, :3, 3] + translation
         transforms, _ = self.model.get_bone_transforms(delta, bone_poses)
         verts = self.model.get_skinned_vertices(
             rest_vertices=rest.vertices.expand(batch, -1, -1), bone_transforms=transforms
