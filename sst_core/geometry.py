@@ -1,0 +1,43 @@
+"""Small mesh-connectivity helpers shared by the losses and metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def mesh_edges(faces: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """Unique undirected edges of a triangle mesh.
+
+    Parameters
+    ----------
+    faces : np.ndarray or torch.Tensor
+        Triangle vertex indices, shape ``(F, 3)``, any integer dtype.
+
+    Returns
+    -------
+    torch.Tensor
+        Edges, shape ``(E, 2)``, int64, each row ``(i, j)`` with ``i < j``, rows sorted
+        lexicographically and unique.  On the device of ``faces`` when it is a tensor,
+        on the CPU otherwise.  ``F == 0`` gives ``E == 0``.
+
+    Raises
+    ------
+    ValueError
+        If ``faces`` is not ``(F, 3)`` or not integer.
+
+    Examples
+    --------
+    >>> mesh_edges(np.array([[0, 1, 2], [2, 1, 3]])).tolist()
+    [[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]]
+    """
+    faces = torch.as_tensor(faces)
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError(f"faces must have shape (F, 3), got {tuple(faces.shape)}")
+    if faces.dtype.is_floating_point or faces.dtype.is_complex or faces.dtype == torch.bool:
+        raise ValueError(f"faces must be integer indices, got dtype {faces.dtype}")
+    faces = faces.long()
+    pairs = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])  # (3F, 2)
+    pairs, _ = pairs.sort(dim=1)  # (3F, 2), i <= j
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]  # degenerate triangles give no self-loops
+    return torch.unique(pairs, dim=0)  # (E, 2), sorted rows

@@ -1,0 +1,30 @@
+"""The paper's loss weights (Eq. 1)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass
+class LossWeights:
+    r"""Weights :math:`\vartheta` of the generator loss.
+
+    :math:`L_g = \vartheta_{adver} L_{adver} + \vartheta_{rec} L_{rec}
+    + \vartheta_{edge} L_{edge} + \vartheta_{dist} L_{dist}`; the defaults are the paper's.
+
+    Attributes
+    ----------
+    adversarial : float
+        Weight of :func:`generator_adversarial_loss`; 0 trains without the discriminator.
+    reconstruction : float
+        Weight of :func:`reconstruction_loss`.
+    edge : float
+        Weight of :func:`edge_loss`.
+    distance : float
+        Weight of :func:`distance_loss`.
+    """
+
+    adversarial: float = 0.1
+    reconstruction: float = 2.0
+    edge: float = 0.5
+    distance: float = 2.0
