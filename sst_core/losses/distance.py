@@ -114,8 +114,8 @@ def distance_loss(
         chunk = max(1, _AUTO_BLOCK // max(pred.shape[0] * n_verts, 1))
 
     starts = range(0, n_verts, chunk)
-    use_checkpoint = len(starts) > 1 and torch.is_grad_enabled() and (
-        pred.requires_grad or target.requires_grad
+    use_checkpoint = (
+        len(starts) > 1 and torch.is_grad_enabled() and (pred.requires_grad or target.requires_grad)
     )
     total = pred.sum(dim=(1, 2)) * 0.0  # (B,), keeps the graph when there are no pairs
     for start in starts:
