@@ -1,0 +1,509 @@
+"""Mesh files in and out: one module, checked on the way in, written atomically on the way out.
+
+Vertex order is the correspondence between meshes, so nothing here merges or reorders
+vertices (STL, which stores no shared vertices, is the one exception, see
+:func:`read_mesh`). Every problem with a user's file is an :class:`InputError` whose message
+is one line naming the file. Our convention (as the body model's): metres, Z up, the body
+facing -Y.
+"""
+
+import contextlib
+import dataclasses
+import io
+import os
+import pathlib
+import re
+import secrets
+
+import numpy as np
+import trimesh
+
+from sst_core.errors import InputError
+
+MESH_SUFFIXES = (".ply", ".obj", ".off", ".stl", ".glb", ".gltf")
+WRITE_SUFFIXES = (".ply", ".obj")
+HUMAN_HEIGHT_M = (0.4, 2.5)  # what a body's extent along the up axis may be, in metres
+_UNIT_SCALES = (("centimetres", 100.0), ("millimetres", 1000.0))
+
+
+@dataclasses.dataclass
+class Mesh:
+    """One triangle mesh, in metres, Z up."""
+
+    vertices: np.ndarray  # (V, 3) float32
+    faces: np.ndarray  # (F, 3) int64
+    path: pathlib.Path | None = None
+
+
+@dataclasses.dataclass
+class Sequence:
+    """Frames of one mesh moving: same vertex count and faces in every frame."""
+
+    vertices: np.ndarray  # (T, V, 3) float32
+    faces: np.ndarray  # (F, 3) int64
+    paths: list[pathlib.Path]  # (T,) the frame files, natural order
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames ``T``."""
+        return len(self.vertices)
+
+
+def natural_key(name) -> tuple:
+    """Sort key that orders digit runs by value: ``frame_2`` before ``frame_10``.
+
+    Parameters
+    ----------
+    name : str or os.PathLike
+        A file name; for a path only its last component counts.
+
+    Returns
+    -------
+    tuple
+        Comparable key; ties between names differing only in case are broken by the name.
+
+    Examples
+    --------
+    >>> sorted(["frame_10.ply", "frame_2.ply", "frame_1.ply"], key=natural_key)
+    ['frame_1.ply', 'frame_2.ply', 'frame_10.ply']
+    """
+    text = os.path.basename(os.fspath(name))
+    parts = re.split(r"([0-9]+)", text)  # odd positions are the digit runs
+    key = tuple((0, int(p), "") if i % 2 else (1, 0, p.lower()) for i, p in enumerate(parts) if p)
+    return key + ((2, 0, text),)
+
+
+# -- atomic writing -------------------------------------------------------------------------
+
+
+def _check_target(path: pathlib.Path, force: bool) -> None:
+    if path.is_dir():
+        raise InputError(path, "is a folder; expected a file name")
+    if path.exists() and not force:
+        raise InputError(path, "exists; pass --force to overwrite")
+
+
+@contextlib.contextmanager
+def atomic_path(path, *, force: bool = False):
+    """Write a file under a temporary name in the same folder, then rename it into place.
+
+    Readers never see a half-written file, and if the writer fails the old file (if any) is
+    left as it was and the temporary file is removed. The temporary name keeps the target's
+    suffix, so writers that pick a format by suffix (``np.savez``, ``imageio``) still work.
+    Missing parent folders are created.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write.
+    force : bool
+        Overwrite ``path`` if it exists; without it an existing file is an :class:`InputError`.
+
+    Yields
+    ------
+    pathlib.Path
+        The temporary path to write to; it must exist when the ``with`` block ends.
+
+    Examples
+    --------
+    >>> with atomic_path(tmp / "corpus.npz") as part:  # doctest: +SKIP
+    ...     np.savez(part, vertices=vertices)
+    """
+    path = pathlib.Path(path)
+    _check_target(path, force)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    part = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.tmp{path.suffix}")
+    try:
+        yield part
+        os.replace(part, path)
+    finally:
+        part.unlink(missing_ok=True)
+
+
+def atomic_write_bytes(path, data: bytes, *, force: bool = False) -> pathlib.Path:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`); returns the path."""
+    path = pathlib.Path(path)
+    with atomic_path(path, force=force) as part:
+        part.write_bytes(data)
+    return path
+
+
+# -- reading ----------------------------------------------------------------------------------
+
+
+def _first_line(e: Exception) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__
+
+
+def _read_obj(path: pathlib.Path) -> tuple:
+    # Our own reader of ``v`` and ``f`` lines: trimesh splits vertices at UV and normal
+    # seams, which would break the vertex order that is the correspondence.
+    vertices, faces = [], []
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for number, line in enumerate(fh, 1):
+            fields = line.split()
+            if not fields or fields[0] not in ("v", "f"):
+                continue
+            try:
+                if fields[0] == "v":
+                    vertices.append([float(x) for x in fields[1:4]])
+                    if len(vertices[-1]) != 3:
+                        raise ValueError("a vertex needs 3 coordinates")
+                    continue
+                ids = [int(x.split("/")[0]) for x in fields[1:]]
+            except ValueError as e:
+                raise InputError(path, f"line {number} is not valid OBJ ({e})") from None
+            if len(ids) < 3:
+                raise InputError(path, f"line {number}: a face needs at least 3 vertices")
+            ids = [i - 1 if i > 0 else len(vertices) + i for i in ids]  # 1-based or relative
+            faces.extend([ids[0], ids[k], ids[k + 1]] for k in range(1, len(ids) - 1))
+    vertices = np.asarray(vertices, np.float64).reshape(-1, 3)  # (V, 3)
+    return vertices, np.asarray(faces, np.int64).reshape(-1, 3)  # (F, 3)
+
+
+def _merge_soup(vertices: np.ndarray, faces: np.ndarray) -> tuple:
+    # Merge bit-identical positions, numbering them by first appearance.
+    unique, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return unique[order], rank[inverse.reshape(-1)][faces]
+
+
+def _read_trimesh(path: pathlib.Path) -> tuple:
+    scene = trimesh.load_scene(path, process=False)
+    meshes = scene.dump()  # one per instance, its node transform applied
+    if len(meshes) != 1:
+        raise InputError(path, f"{len(meshes)} meshes in the scene; expected one")
+    mesh = meshes[0]
+    faces = getattr(mesh, "faces", None)
+    if faces is None or len(faces) == 0:
+        raise InputError(path, "has no faces (a point cloud?); expected a triangle mesh")
+    vertices, faces = np.asarray(mesh.vertices), np.asarray(faces, np.int64)
+    if path.suffix.lower() == ".stl":
+        vertices, faces = _merge_soup(vertices, faces)
+    return vertices, faces
+
+
+def _load(path) -> tuple:
+    """Vertices and triangles of one file, as stored, checked for being a usable mesh."""
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise InputError(path, "no such file")
+    if path.is_dir():
+        raise InputError(path, "is a folder; expected a mesh file")
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        accepted = ", ".join(MESH_SUFFIXES)
+        raise InputError(path, f"unsupported suffix {suffix!r}; accepted: {accepted}")
+    try:
+        vertices, faces = _read_obj(path) if suffix == ".obj" else _read_trimesh(path)
+    except InputError:
+        raise
+    except Exception as e:  # trimesh raises many kinds on a bad file
+        kind = suffix[1:].upper()
+        raise InputError(path, f"cannot read as {kind} (corrupt or truncated?): {_first_line(e)}")
+    if len(faces) == 0:
+        raise InputError(path, "has no faces (a point cloud?); expected a triangle mesh")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        bad = faces.max() if faces.max() >= len(vertices) else faces.min()
+        raise InputError(path, f"a face refers to vertex {bad}; the file has {len(vertices):,}")
+    bad = int((~np.isfinite(vertices).all(axis=1)).sum())
+    if bad:
+        raise InputError(path, f"{bad:,} of {len(vertices):,} vertices have non-finite coordinates")
+    return vertices.astype(np.float32), faces
+
+
+def _check_count(path, n: int, expect_vertices: int | None, topology: str | None) -> None:
+    if expect_vertices is None or n == expect_vertices:
+        return
+    which = f" (topology {topology})" if topology else ""
+    stl = path.suffix.lower() == ".stl"
+    hint = "; STL stores no shared vertices, use PLY or OBJ" if stl else ""
+    raise InputError(
+        path, f"has {n:,} vertices; the model expects {expect_vertices:,}{which}{hint}"
+    )
+
+
+def y_up_to_z_up(vertices: np.ndarray) -> np.ndarray:
+    """Turn Y-up coordinates into ours: ``(x, y, z) -> (x, -z, y)``, +90 degrees about X.
+
+    Y-up files (glTF, most DCC exports) have the body facing +Z; after this it faces -Y
+    with Z up, as the body model does.
+    """
+    return np.stack([vertices[..., 0], -vertices[..., 2], vertices[..., 1]], axis=-1)  # (..., 3)
+
+
+def _check_body(path, vertices: np.ndarray, y_up: bool) -> None:
+    """Refuse a body that is not Z-up or not in metres; ``vertices`` (T, V, 3), Z-up already."""
+    # Median over frames of each frame's bounding box, so a frame lying down or a walk
+    # travelling far does not decide it. Height is along Z, depth along Y.
+    extent = np.median(vertices.max(axis=1) - vertices.min(axis=1), axis=0)  # (3,)
+    depth, height = float(extent[1]), float(extent[2])
+    if depth > height:
+        axes = f"extent {height:.3g} along the up axis, {depth:.3g} front to back"
+        if y_up:
+            raise InputError(path, f"looks Z-up already ({axes} after --y-up); drop --y-up")
+        raise InputError(path, f"looks Y-up (extent {depth:.3g} along Y, {height:.3g} along Z); "
+                               "pass --y-up to convert")
+    low, high = HUMAN_HEIGHT_M
+    if low <= height <= high:
+        return
+    for unit, scale in _UNIT_SCALES:
+        if low * scale <= height <= high * scale:
+            raise InputError(path, f"looks like {unit} (height {height:,.0f}); convert to metres")
+    raise InputError(
+        path, f"height {height:.3g} is not a human's {low} to {high} m; check the units"
+    )
+
+
+def read_mesh(
+    path, *, y_up: bool = False, expect_vertices: int | None = None, topology: str | None = None
+) -> Mesh:
+    """Read one body mesh, keeping the file's vertex order.
+
+    PLY, OFF, GLB/GLTF (one mesh in the scene) and STL go through trimesh with
+    ``process=False``; OBJ is read from its ``v`` and ``f`` lines, so a vertex split at a
+    UV seam stays one vertex. Polygons are split into triangles the same way every time.
+    STL stores each triangle's corners separately: bit-identical positions are merged,
+    numbered by first appearance, so STL vertex order matches another file only by luck.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The mesh file (one of :data:`MESH_SUFFIXES`).
+    y_up : bool
+        The file is Y up (facing +Z): rotate into our Z up, facing -Y
+        (:func:`y_up_to_z_up`).
+    expect_vertices : int, optional
+        Refuse a mesh with another vertex count, e.g. the model template's.
+    topology : str, optional
+        Name of the expected topology, only to say in the error.
+
+    Returns
+    -------
+    Mesh
+        Vertices in metres, Z up.
+
+    Raises
+    ------
+    InputError
+        Missing, unreadable or truncated file, no faces, several meshes in a scene, wrong
+        vertex count, non-finite coordinates, Y up without ``y_up`` (or Z up with it), or a
+        height that looks like centimetres or millimetres.
+
+    Examples
+    --------
+    >>> mesh = read_mesh("scan.obj", y_up=True, expect_vertices=12272)  # doctest: +SKIP
+    >>> mesh.vertices.shape
+    (12272, 3)
+    """
+    path = pathlib.Path(path)
+    vertices, faces = _load(path)
+    _check_count(path, len(vertices), expect_vertices, topology)
+    if y_up:
+        vertices = y_up_to_z_up(vertices)
+    _check_body(path, vertices[None], y_up)
+    return Mesh(vertices=vertices, faces=faces, path=path)
+
+
+def _frame_files(folder: pathlib.Path) -> list:
+    if not folder.exists():
+        raise InputError(folder, "no such folder")
+    if not folder.is_dir():
+        raise InputError(folder, "is a file; expected a folder of mesh files, one per frame")
+    files = [p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")]
+    if not files:
+        raise InputError(folder, "folder is empty; expected mesh files, one per frame")
+    meshes = [p for p in files if p.suffix.lower() in MESH_SUFFIXES]
+    if not meshes:
+        raise InputError(
+            folder, f"no mesh files among {len(files)} files; accepted: {', '.join(MESH_SUFFIXES)}"
+        )
+    kinds = sorted({p.suffix.lower() for p in meshes})
+    if len(kinds) > 1:
+        raise InputError(folder, f"mixes mesh formats ({', '.join(kinds)}); expected one")
+    return sorted(meshes, key=natural_key)
+
+
+def read_sequence(
+    folder,
+    *,
+    y_up: bool = False,
+    expect_vertices: int | None = None,
+    topology: str | None = None,
+    max_frames: int | None = None,
+) -> Sequence:
+    """Read a folder of mesh files, one per frame, in natural order (``2`` before ``10``).
+
+    Every frame is read as by :func:`read_mesh` and must have the first frame's vertex
+    count and faces. Hidden files and files of other suffixes are ignored; the folder must
+    hold one mesh format only. The up-axis and units checks use the median frame.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        The folder of frames.
+    y_up, expect_vertices, topology
+        As for :func:`read_mesh`.
+    max_frames : int, optional
+        Read only the first ``max_frames`` frames.
+
+    Returns
+    -------
+    Sequence
+        ``vertices`` ``(T, V, 3)`` in metres, Z up.
+
+    Raises
+    ------
+    InputError
+        Missing or empty folder, no mesh files, any frame that :func:`read_mesh` would
+        refuse, or a frame whose vertex count or faces differ from the first frame's.
+
+    Examples
+    --------
+    >>> seq = read_sequence("walk/", max_frames=100)  # doctest: +SKIP
+    >>> seq.vertices.shape, seq.paths[0].name
+    ((100, 12272, 3), 'frame_0001.ply')
+    """
+    folder = pathlib.Path(folder)
+    if max_frames is not None and max_frames < 1:
+        raise ValueError(f"max_frames must be at least 1, got {max_frames}")
+    paths = _frame_files(folder)[:max_frames]
+    first_vertices, faces = _load(paths[0])
+    _check_count(paths[0], len(first_vertices), expect_vertices, topology)
+    frames = [first_vertices]
+    for path in paths[1:]:
+        vertices, frame_faces = _load(path)
+        if len(vertices) != len(first_vertices):
+            raise InputError(path, f"has {len(vertices):,} vertices; the first frame "
+                                   f"{paths[0].name} has {len(first_vertices):,}")
+        if not np.array_equal(frame_faces, faces):
+            raise InputError(path, f"faces differ from the first frame {paths[0].name} "
+                                   f"({len(frame_faces):,} and {len(faces):,} triangles)")
+        frames.append(vertices)
+    vertices = np.stack(frames)  # (T, V, 3)
+    if y_up:
+        vertices = y_up_to_z_up(vertices)
+    _check_body(folder, vertices, y_up)
+    return Sequence(vertices=vertices, faces=faces, paths=paths)
+
+
+# -- writing ----------------------------------------------------------------------------------
+
+
+def _as_numpy(x) -> np.ndarray:
+    return np.asarray(x.detach().cpu() if hasattr(x, "detach") else x)  # torch without import
+
+
+def _checked_arrays(vertices, faces, frames: bool = False) -> tuple:
+    vertices = _as_numpy(vertices).astype(np.float32, copy=False)
+    faces = _as_numpy(faces).astype(np.int64, copy=False)
+    shape = "(T, V, 3)" if frames else "(V, 3)"
+    if vertices.ndim != (3 if frames else 2) or vertices.shape[-1] != 3:
+        raise ValueError(f"vertices must be {shape}, got {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise ValueError(f"faces must be (F, 3) with F > 0, got {faces.shape}")
+    if faces.min() < 0 or faces.max() >= vertices.shape[-2]:
+        raise ValueError(f"faces index vertices 0..{vertices.shape[-2] - 1}, got {faces.max()}")
+    if not np.isfinite(vertices).all():
+        raise ValueError(f"{(~np.isfinite(vertices)).sum()} vertex coordinates are not finite")
+    return vertices, faces
+
+
+def _writable(path: pathlib.Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix not in WRITE_SUFFIXES:
+        raise InputError(path, f"cannot write {suffix or 'a file without suffix'}; "
+                               f"use {' or '.join(WRITE_SUFFIXES)}")
+    return suffix
+
+
+def _encode(suffix: str, vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    if suffix == ".ply":  # binary, float32 coordinates
+        mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+        return mesh.export(file_type="ply", encoding="binary")
+    text = io.StringIO()
+    text.write("# sst\n")
+    np.savetxt(text, vertices, fmt="v %.9g %.9g %.9g")  # 9 digits: float32 round trips
+    np.savetxt(text, faces + 1, fmt="f %d %d %d")
+    return text.getvalue().encode()
+
+
+def write_mesh(path, vertices, faces, *, force: bool = False) -> pathlib.Path:
+    """Write a mesh as binary PLY or OBJ (by suffix), atomically, in the given vertex order.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Target file, ``.ply`` or ``.obj``; missing folders are created.
+    vertices : array_like
+        ``(V, 3)`` coordinates in metres (numpy or torch).
+    faces : array_like
+        ``(F, 3)`` vertex indices.
+    force : bool
+        Overwrite an existing file.
+
+    Returns
+    -------
+    pathlib.Path
+        The path written.
+
+    Raises
+    ------
+    InputError
+        The file exists and ``force`` is false, or the suffix is not writable.
+    ValueError
+        Arrays of the wrong shape, out-of-range faces or non-finite vertices (a bug upstream).
+    """
+    path = pathlib.Path(path)
+    suffix = _writable(path)
+    vertices, faces = _checked_arrays(vertices, faces)
+    return atomic_write_bytes(path, _encode(suffix, vertices, faces), force=force)
+
+
+def write_sequence(folder, vertices, faces, names: list, *, force: bool = False) -> list:
+    """Write one mesh file per frame, ``folder / names[t]``, after checking every target.
+
+    Nothing is written unless all targets are writable: a refused overwrite leaves the
+    folder as it was. Each file is written atomically, so an interruption leaves complete
+    frames only.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        Target folder; created if missing.
+    vertices : array_like
+        ``(T, V, 3)`` frames.
+    faces : array_like
+        ``(F, 3)`` shared by all frames.
+    names : list of str
+        ``T`` file names (``.ply`` or ``.obj``), e.g. the input frames' names.
+    force : bool
+        Overwrite existing files.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written, in frame order.
+    """
+    folder = pathlib.Path(folder)
+    vertices, faces = _checked_arrays(vertices, faces, frames=True)
+    names = [str(n) for n in names]
+    if len(names) != len(vertices):
+        raise ValueError(f"{len(names)} names for {len(vertices)} frames")
+    if len(set(names)) != len(names) or any(os.path.basename(n) != n or not n for n in names):
+        raise ValueError("names must be distinct plain file names")
+    paths = [folder / n for n in names]
+    suffixes = [_writable(p) for p in paths]
+    if folder.exists() and not folder.is_dir():
+        raise InputError(folder, "is a file; expected a folder")
+    existing = [p for p in paths if p.exists()]
+    if existing and not force:
+        more = f" (and {len(existing) - 1:,} more of the {len(paths):,} frames)"
+        more = more if len(existing) > 1 else ""
+        raise InputError(existing[0], f"exists{more}; pass --force to overwrite")
+    for path, suffix, frame in zip(paths, suffixes, vertices):
+        atomic_write_bytes(path, _encode(suffix, frame, faces), force=force)
+    return paths
