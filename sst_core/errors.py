@@ -1,6 +1,7 @@
 """The one error type for bad user input, turned into a one-line message by the CLIs."""
 
 import os
+import pathlib
 
 
 class InputError(ValueError):
@@ -23,6 +24,6 @@ class InputError(ValueError):
     """
 
     def __init__(self, path: "str | os.PathLike | None", problem: str):
-        self.path = path
+        self.path = None if path is None else pathlib.Path(path)
         self.problem = " ".join(str(problem).split())
         super().__init__(self.problem if path is None else f"{os.fspath(path)}: {self.problem}")

@@ -296,7 +296,7 @@ def read_mesh(
     Examples
     --------
     >>> mesh = read_mesh("scan.obj", y_up=True, expect_vertices=12272)  # doctest: +SKIP
-    >>> mesh.vertices.shape
+    >>> mesh.vertices.shape  # doctest: +SKIP
     (12272, 3)
     """
     path = pathlib.Path(path)
@@ -364,7 +364,7 @@ def read_sequence(
     Examples
     --------
     >>> seq = read_sequence("walk/", max_frames=100)  # doctest: +SKIP
-    >>> seq.vertices.shape, seq.paths[0].name
+    >>> seq.vertices.shape, seq.paths[0].name  # doctest: +SKIP
     ((100, 12272, 3), 'frame_0001.ply')
     """
     folder = pathlib.Path(folder)

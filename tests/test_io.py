@@ -39,6 +39,7 @@ def error(excinfo, path, *words):
     """The error names the file, is one line and says each of ``words``."""
     message = str(excinfo.value)
     assert isinstance(excinfo.value, InputError)
+    assert excinfo.value.path == pathlib.Path(path)
     assert "\n" not in message
     assert message.startswith(f"{path}: "), message
     for word in words:
@@ -94,6 +95,16 @@ def test_read_glb_keeps_order(tmp_path, body):
     scene = trimesh.Scene([trimesh.Trimesh(vertices, faces, process=False)])
     path.write_bytes(scene.export(file_type="glb"))
     mesh = read_mesh(path)
+    np.testing.assert_array_equal(mesh.vertices, vertices)
+    np.testing.assert_array_equal(mesh.faces, faces)
+
+
+def test_read_gltf_with_its_buffer(tmp_path, body):
+    vertices, faces = body
+    scene = trimesh.Scene([trimesh.Trimesh(vertices, faces, process=False)])
+    for name, data in scene.export(file_type="gltf").items():
+        (tmp_path / name).write_bytes(data)
+    mesh = read_mesh(tmp_path / "model.gltf")
     np.testing.assert_array_equal(mesh.vertices, vertices)
     np.testing.assert_array_equal(mesh.faces, faces)
 
