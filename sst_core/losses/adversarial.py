@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 
@@ -14,7 +16,7 @@ def _bce_per_sample(logits: torch.Tensor, label: float) -> torch.Tensor:
         raise ValueError("logits must be a tensor with a leading batch axis (B, ...)")
     if not logits.dtype.is_floating_point:
         raise ValueError(f"logits must be floating point, got dtype {logits.dtype}")
-    flat = logits.reshape(logits.shape[0], -1)  # (B, K)
+    flat = logits.reshape(logits.shape[0], math.prod(logits.shape[1:]))  # (B, K)
     bce = F.binary_cross_entropy_with_logits(
         flat, torch.full_like(flat, label), reduction="none"
     )  # (B, K)
