@@ -1,0 +1,83 @@
+"""Checkpoints: everything needed to rebuild a model, written atomically.
+
+A checkpoint is a ``torch.save`` dict::
+
+    format          int
+    model_config    ModelConfig.to_dict()
+    train_config    TrainConfig as a dict (empty for exported models)
+    topology        body-model topology id
+    n_vertices      vertices the model was trained on (template)
+    normalisation   how inputs are centred (documentation for other tools)
+    step            optimisation steps done
+    corpus          {"seed", "digest"} of the corpus trained on
+    metrics         last validation metrics
+    generator       state dict (fp16 in exported models)
+    discriminator, optimizers, scheduler, rng   (training checkpoints only)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+from pathlib import Path
+
+import torch
+
+from sst_core.errors import InputError
+from sst_core.io import atomic_write_bytes
+from sst_core.model import Generator, ModelConfig
+
+FORMAT = 1
+NORMALISATION = "inputs centred on their horizontal bounding-box centre; z kept (floor z=0)"
+
+
+def save_checkpoint(path, payload: dict) -> Path:
+    """Write ``payload`` to ``path`` atomically (temp file, then rename)."""
+    buffer = io.BytesIO()
+    torch.save(dict(payload, format=FORMAT, normalisation=NORMALISATION), buffer)
+    return atomic_write_bytes(Path(path), buffer.getvalue(), force=True)
+
+
+def read_checkpoint(path) -> dict:
+    """Read a checkpoint dict; a missing or corrupt file is an :class:`InputError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no such checkpoint file")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
+        raise InputError(path, f"not a readable checkpoint ({type(e).__name__})") from None
+    if not isinstance(data, dict) or "generator" not in data or "model_config" not in data:
+        raise InputError(path, "not an sst checkpoint (no generator or model_config)")
+    return data
+
+
+def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
+    """Rebuild a generator from a checkpoint file alone.
+
+    The returned module is in eval mode, float32, and carries ``topology``,
+    ``n_vertices``, ``metrics``, ``step`` and ``fingerprint`` (sha256 of the file)
+    attributes.
+    """
+    path = Path(path)
+    data = read_checkpoint(path)
+    model = Generator(ModelConfig.from_dict(data["model_config"]))
+    state = {k: v.float() for k, v in data["generator"].items()}
+    model.load_state_dict(state)
+    model.topology = data["topology"]
+    model.n_vertices = int(data["n_vertices"])
+    model.metrics = data.get("metrics", {})
+    model.step = int(data.get("step", 0))
+    model.fingerprint = hashlib.sha256(path.read_bytes()).hexdigest()
+    model.checkpoint_path = path
+    return model.to(device).eval()
+
+
+def export_checkpoint(source, target, half: bool = True) -> Path:
+    """Strip a training checkpoint to what inference needs (fp16 weights by default)."""
+    data = read_checkpoint(source)
+    keep = ("model_config", "train_config", "topology", "n_vertices", "step", "corpus", "metrics")
+    out = {k: data[k] for k in keep if k in data}
+    dtype = torch.float16 if half else torch.float32
+    out["generator"] = {k: v.to(dtype) for k, v in data["generator"].items()}
+    return save_checkpoint(target, out)

@@ -1,0 +1,409 @@
+"""The training corpus: identities x motions with exact ground truth.
+
+A corpus folder stores parameters, not every mesh: each identity's rest shape (the
+skinning input), each motion's joint rotations, and a fixed set of evaluation triplets per
+split as meshes. Training triplets are posed on demand by the body model, so the corpus
+stays small and a reader never loads it whole::
+
+    corpus/
+      manifest.json            config, identities, motions, splits, file digests
+      faces.npy                (F, 3) int64
+      identities/<array>.npy   rest shapes of every identity, in manifest order
+      motions/<name>.npy       (T, J, 3) rotations and (T, 3) translations per motion
+      eval/<split>/<array>.npy fixed triplets: pose, identity, gt (K, V, 3) and indices
+
+Every file is written atomically; a build that is interrupted keeps what it finished
+(``build_state.json``) and resumes there. The same seed gives the same bytes.
+
+A triplet is (pose mesh: identity *a* in motion *m* at frame *t*; identity mesh:
+identity *b* in the neutral pose, or in a random frame when asked; ground truth: *b* in
+*m* at *t*).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io as _bytes_io
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from sst_core import motions as motion_library
+from sst_core.body import DEFAULT_TOPOLOGY, BodyModel, Identity, RestShape, get_body
+from sst_core.identities import DETAIL_IDENTITIES, VALIDATION_IDENTITIES, training_identities
+from sst_core.io import atomic_write_bytes
+
+FORMAT_VERSION = 1
+SPLITS = ("train", "val_unseen_identity", "val_unseen_motion", "val_unseen_both", "detail")
+REST_ARRAYS = ("rest_vertices", "bone_poses", "floor_shift", "stride", "neutral")
+
+
+@dataclasses.dataclass(frozen=True)
+class CorpusConfig:
+    """What a corpus is built from.
+
+    Parameters
+    ----------
+    seed : int
+        Seeds the training identities and the evaluation triplets.
+    topology : str
+        Body-model topology of every mesh.
+    n_train_identities : int
+        Latin-hypercube sample size of training identities (the paper had 18).
+    eval_triplets : int
+        Triplets stored as meshes per split, for validation and the report.
+    """
+
+    seed: int = 0
+    topology: str = DEFAULT_TOPOLOGY
+    n_train_identities: int = 36
+    eval_triplets: int = 48
+
+
+@dataclasses.dataclass
+class Triplets:
+    """A batch of training or evaluation triplets.
+
+    Attributes
+    ----------
+    pose : torch.Tensor
+        Source identity in the motion, ``(B, V, 3)``.
+    identity : torch.Tensor
+        Target identity, neutral pose (or a random frame), ``(B, V, 3)``.
+    gt : torch.Tensor
+        Target identity in the source's pose, ``(B, V, 3)``.
+    source, target, motion, frame : np.ndarray
+        Indices into the manifest's identities and motions, and frame numbers, ``(B,)``.
+    """
+
+    pose: torch.Tensor  # (B, V, 3)
+    identity: torch.Tensor  # (B, V, 3)
+    gt: torch.Tensor  # (B, V, 3)
+    source: np.ndarray  # (B,)
+    target: np.ndarray  # (B,)
+    motion: np.ndarray  # (B,)
+    frame: np.ndarray  # (B,)
+
+
+def all_identities(config: CorpusConfig) -> list:
+    """Every identity of a corpus with its split: ``[(Identity, split), ...]``."""
+    return (
+        [(i, "train") for i in training_identities(config.n_train_identities, config.seed)]
+        + [(i, "val") for i in VALIDATION_IDENTITIES]
+        + [(i, "detail") for i in DETAIL_IDENTITIES]
+    )
+
+
+def split_definition(split: str) -> tuple:
+    """Identity and motion splits a triplet split draws from.
+
+    Returns
+    -------
+    tuple
+        ``(source identity split, target identity split, motion splits)``.
+    """
+    table = {
+        "train": ("train", "train", ("train",)),
+        "val_unseen_identity": ("train", "val", ("train",)),
+        "val_unseen_motion": ("train", "train", ("heldout",)),
+        "val_unseen_both": ("train", "val", ("heldout",)),
+        "detail": ("train", "detail", ("train", "heldout")),
+    }
+    if split not in table:
+        raise KeyError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
+    return table[split]
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buffer = _bytes_io.BytesIO()
+    np.save(buffer, np.ascontiguousarray(array), allow_pickle=False)
+    return buffer.getvalue()
+
+
+def _json_bytes(obj) -> bytes:
+    return (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode()
+
+
+def _config_digest(config: CorpusConfig, motion_names: list) -> str:
+    key = json.dumps([dataclasses.asdict(config), motion_names, FORMAT_VERSION], sort_keys=True)
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def rest_arrays(body: BodyModel, identities: list) -> dict:
+    """The stored form of identities' rest shapes, as numpy arrays."""
+    shape = body.rest_shape(identities)
+    neutral = body.pose(shape, *body.neutral_pose(len(identities)))
+    return {
+        "rest_vertices": shape.vertices.numpy(),  # (N, V, 3)
+        "bone_poses": shape.bone_poses.numpy(),  # (N, J, 4, 4)
+        "floor_shift": shape.floor_shift.numpy(),  # (N,)
+        "stride": shape.stride.numpy(),  # (N,)
+        "neutral": neutral.numpy(),  # (N, V, 3)
+    }
+
+
+class _Builder:
+    """One corpus build: a list of named parts, each written atomically once."""
+
+    def __init__(self, out: Path, config: CorpusConfig):
+        self.out = Path(out)
+        self.config = config
+        self.motion_names = motion_library.motion_names()
+        self.digest = _config_digest(config, self.motion_names)
+        self.state_path = self.out / "build_state.json"
+        self.state = self._read_state()
+        self.files = dict(self.state.get("files", {}))
+
+    def _read_state(self) -> dict:
+        if self.state_path.exists():
+            state = json.loads(self.state_path.read_text())
+            if state.get("digest") == self.digest:
+                return state
+        return {"digest": self.digest, "done": [], "files": {}}
+
+    def write(self, relative: str, data: bytes) -> None:
+        path = self.out / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(path, data, force=True)
+        self.files[relative] = hashlib.sha256(data).hexdigest()
+
+    def finish_part(self, name: str) -> None:
+        self.state["done"].append(name)
+        self.state["files"] = self.files
+        atomic_write_bytes(self.state_path, _json_bytes(self.state), force=True)
+
+    def done(self, name: str) -> bool:
+        return name in self.state["done"]
+
+
+def build_corpus(out, config: CorpusConfig = CorpusConfig(), progress: bool = True) -> Path:
+    """Build (or resume building) a corpus folder.
+
+    Parameters
+    ----------
+    out : path-like
+        Target folder; created if missing.
+    config : CorpusConfig
+        What to build.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    Path
+        The manifest's path.
+    """
+    builder = _Builder(Path(out), config)
+    body = get_body(config.topology)
+    identities = all_identities(config)
+    parts = ["faces", "identities", "motions", *[f"eval/{s}" for s in SPLITS]]
+    bar = tqdm(parts, desc="sst-data build", disable=not progress, unit="part")
+    arrays = None
+    for part in bar:
+        bar.set_postfix_str(part)
+        if builder.done(part):
+            continue
+        if part == "faces":
+            builder.write("faces.npy", _npy_bytes(body.faces.astype(np.int64)))
+        elif part == "identities":
+            arrays = rest_arrays(body, [i for i, _ in identities])
+            for key, value in arrays.items():
+                builder.write(f"identities/{key}.npy", _npy_bytes(value))
+        elif part == "motions":
+            for name in builder.motion_names:
+                motion = motion_library.get_motion(name)
+                builder.write(f"motions/{name}.rotvecs.npy", _npy_bytes(motion.rotvecs))
+                builder.write(f"motions/{name}.translation.npy", _npy_bytes(motion.translation))
+        else:
+            split = part.split("/", 1)[1]
+            reader = Corpus(builder.out, _manifest=_manifest(builder, identities))
+            rng = np.random.default_rng([config.seed, SPLITS.index(split)])
+            batch = reader.sample(split, config.eval_triplets, rng)
+            for key in ("pose", "identity", "gt"):
+                builder.write(f"eval/{split}/{key}.npy", _npy_bytes(getattr(batch, key).numpy()))
+            for key in ("source", "target", "motion", "frame"):
+                builder.write(
+                    f"eval/{split}/{key}.npy", _npy_bytes(getattr(batch, key).astype(np.int64))
+                )
+        builder.finish_part(part)
+    manifest = _manifest(builder, identities)
+    manifest["files"] = dict(sorted(builder.files.items()))
+    atomic_write_bytes(builder.out / "manifest.json", _json_bytes(manifest), force=True)
+    return builder.out / "manifest.json"
+
+
+def _manifest(builder: _Builder, identities: list) -> dict:
+    motions = [motion_library.get_motion(n) for n in builder.motion_names]
+    return {
+        "format": FORMAT_VERSION,
+        "config": dataclasses.asdict(builder.config),
+        "digest": builder.digest,
+        "n_vertices": get_body(builder.config.topology).n_vertices,
+        "identities": [dict(i.to_dict(), split=s) for i, s in identities],
+        "motions": [
+            {
+                "name": m.name,
+                "split": m.split,
+                "frames": m.n_frames,
+                "fps": m.fps,
+                "tags": list(m.tags),
+            }
+            for m in motions
+        ],
+        "splits": {
+            s: dict(zip(("source", "target", "motions"), split_definition(s))) for s in SPLITS
+        },
+    }
+
+
+class Corpus:
+    """Read a corpus folder and draw triplets from it.
+
+    Parameters
+    ----------
+    path : path-like
+        The folder :func:`build_corpus` wrote.
+
+    Examples
+    --------
+    >>> corpus = Corpus("corpus")                                   # doctest: +SKIP
+    >>> batch = corpus.sample("train", 8, np.random.default_rng(0))  # doctest: +SKIP
+    >>> batch.pose.shape                                            # doctest: +SKIP
+    torch.Size([8, 12272, 3])
+    """
+
+    def __init__(self, path, _manifest: dict | None = None):
+        self.path = Path(path)
+        manifest_path = self.path / "manifest.json"
+        if _manifest is None:
+            if not manifest_path.exists():
+                raise FileNotFoundError(f"{manifest_path}: no corpus here (run sst-data build)")
+            _manifest = json.loads(manifest_path.read_text())
+        self.manifest = _manifest
+        self.config = CorpusConfig(**self.manifest["config"])
+        self.identities = [Identity.from_dict(d) for d in self.manifest["identities"]]
+        self.identity_split = [d["split"] for d in self.manifest["identities"]]
+        self.motions = self.manifest["motions"]
+        self.body = get_body(self.config.topology)
+        self.faces = np.load(self.path / "faces.npy")
+        rest = {
+            k: torch.from_numpy(np.load(self.path / f"identities/{k}.npy")) for k in REST_ARRAYS
+        }
+        self._rest = rest
+        self._motion_cache = {}
+
+    @property
+    def n_vertices(self) -> int:
+        """Vertices per mesh."""
+        return int(self.manifest["n_vertices"])
+
+    def identity_index(self, name: str) -> int:
+        """Index of an identity by name (KeyError listing the valid names)."""
+        names = [i.name for i in self.identities]
+        if name not in names:
+            raise KeyError(f"unknown identity {name!r}; valid: {', '.join(names)}")
+        return names.index(name)
+
+    def motion_index(self, name: str) -> int:
+        """Index of a motion by name (KeyError listing the valid names)."""
+        names = [m["name"] for m in self.motions]
+        if name not in names:
+            raise KeyError(f"unknown motion {name!r}; valid: {', '.join(names)}")
+        return names.index(name)
+
+    def motion_arrays(self, index: int) -> tuple:
+        """``(rotvecs (T, J, 3), translation (T, 3))`` of a motion, as tensors."""
+        if index not in self._motion_cache:
+            name = self.motions[index]["name"]
+            self._motion_cache[index] = (
+                torch.from_numpy(np.load(self.path / f"motions/{name}.rotvecs.npy")),
+                torch.from_numpy(np.load(self.path / f"motions/{name}.translation.npy")),
+            )
+        return self._motion_cache[index]
+
+    def rest_shape(self, indices) -> RestShape:
+        """Stored rest shapes of identities, batched."""
+        idx = torch.as_tensor(np.asarray(indices), dtype=torch.int64)
+        return RestShape(
+            vertices=self._rest["rest_vertices"][idx],
+            bone_poses=self._rest["bone_poses"][idx],
+            floor_shift=self._rest["floor_shift"][idx],
+            stride=self._rest["stride"][idx],
+        )
+
+    def neutral(self, indices) -> torch.Tensor:
+        """Identities in the neutral pose, ``(B, V, 3)``."""
+        return self._rest["neutral"][torch.as_tensor(np.asarray(indices), dtype=torch.int64)]
+
+    def pose_frames(self, identities, motions, frames) -> torch.Tensor:
+        """Identities posed at motion frames (one each), ``(B, V, 3)``."""
+        rot = torch.stack([self.motion_arrays(m)[0][f] for m, f in zip(motions, frames)])
+        trans = torch.stack([self.motion_arrays(m)[1][f] for m, f in zip(motions, frames)])
+        return self.body.pose(self.rest_shape(identities), rot, trans)
+
+    def pose_sequence(self, identity: int, motion: int) -> torch.Tensor:
+        """One identity through a whole motion, ``(T, V, 3)``."""
+        rot, trans = self.motion_arrays(motion)
+        return self.body.pose(self.rest_shape([identity]), rot, trans)
+
+    def members(self, split: str) -> tuple:
+        """``(source identity indices, target identity indices, motion indices)`` of a split."""
+        source, target, motion_splits = split_definition(split)
+        ids = np.arange(len(self.identities))
+        split_of = np.array(self.identity_split)
+        motions = [i for i, m in enumerate(self.motions) if m["split"] in motion_splits]
+        return ids[split_of == source], ids[split_of == target], np.array(motions)
+
+    def sample(
+        self, split: str, batch: int, rng: np.random.Generator, identity_frame: bool = False
+    ) -> Triplets:
+        """Draw a batch of triplets, posed on demand.
+
+        Parameters
+        ----------
+        split : str
+            One of :data:`SPLITS`.
+        batch : int
+            Number of triplets.
+        rng : numpy.random.Generator
+            Source of randomness; the same state gives the same batch.
+        identity_frame : bool
+            Show the target identity in a random frame of a random motion of the split
+            instead of the neutral pose.
+        """
+        sources, targets, motions = self.members(split)
+        source = rng.choice(sources, batch)
+        target = rng.choice(targets, batch)
+        if split == "train":  # a source and target that differ teach the transfer
+            same = source == target
+            while same.any():
+                target[same] = rng.choice(targets, int(same.sum()))
+                same = source == target
+        motion = rng.choice(motions, batch)
+        frame = np.array([rng.integers(self.motions[m]["frames"]) for m in motion])
+        posed = self.pose_frames(
+            np.concatenate([source, target]), np.tile(motion, 2), np.tile(frame, 2)
+        )
+        if identity_frame:
+            other = rng.choice(motions, batch)
+            other_frame = np.array([rng.integers(self.motions[m]["frames"]) for m in other])
+            identity = self.pose_frames(target, other, other_frame)
+        else:
+            identity = self.neutral(target)
+        return Triplets(posed[:batch], identity, posed[batch:], source, target, motion, frame)
+
+    def eval_triplets(self, split: str, mmap: bool = True) -> Triplets:
+        """The fixed evaluation triplets of a split, memory-mapped."""
+        folder = self.path / "eval" / split
+        if not folder.exists():
+            raise KeyError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
+        mode = "r" if mmap else None
+        arrays = {
+            k: np.load(folder / f"{k}.npy", mmap_mode=mode) for k in ("pose", "identity", "gt")
+        }
+        index = {k: np.load(folder / f"{k}.npy") for k in ("source", "target", "motion", "frame")}
+        return Triplets(**{k: torch.from_numpy(np.array(v)) for k, v in arrays.items()}, **index)

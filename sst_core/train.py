@@ -1,0 +1,444 @@
+"""Training: the generator with or without the discriminator, resumable, on CPU or CUDA.
+
+Read top to bottom: config, the batch (a random vertex subset of whole-mesh triplets),
+the losses, one step, validation, checkpoints, the loop. Multi-process data parallel runs
+under ``torchrun --nproc_per_node N`` (gloo on the CPU, NCCL on CUDA).
+
+Loss units: reconstruction and distance terms are measured in centimetres squared, so
+that with the paper's weights (2.0, 2.0) they keep the balance they had in the authors'
+code (a sum of squares in metres over SMPL's 6,890 vertices is close to a mean in cm²);
+the edge term is a ratio and the adversarial terms are BCE.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from sst_core.checkpoint import read_checkpoint, save_checkpoint
+from sst_core.corpus import Corpus, Triplets
+from sst_core.geometry import mesh_edges
+from sst_core.losses import (
+    LossWeights,
+    discriminator_loss,
+    distance_loss,
+    edge_loss,
+    generator_adversarial_loss,
+    reconstruction_loss,
+)
+from sst_core.metrics import hausdorff_batch
+from sst_core.model import PRESETS, Discriminator, Generator, centre_xy
+
+CM2 = 1e4  # m² -> cm²
+VAL_SPLITS = ("train", "val_unseen_identity", "val_unseen_motion", "val_unseen_both", "detail")
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """One training run; every field can be set from ``sst-train``.
+
+    Parameters
+    ----------
+    corpus, out : str
+        Corpus folder and run folder (checkpoints, log, curves).
+    preset : str
+        Model widths, a key of :data:`sst_core.model.PRESETS`.
+    steps, batch : int
+        Optimisation steps and triplets per step (per process).
+    vertices : int
+        Vertices per triplet per step: endpoints of ``vertices // 2`` random edges, so
+        the edge loss has whole edges; 0 trains on whole meshes.
+    lr, lr_min, warmup : float, float, int
+        Adam learning rate: linear warm-up, then cosine decay to ``lr_min``.
+    discriminator : bool
+        Train with the discriminator (the paper's "with D" variant).
+    d_lr : float
+        Discriminator learning rate.
+    dist_vertices : int
+        Vertices the distance-matrix loss samples per step (bounded memory).
+    identity_frame : float
+        Probability that a batch shows the target identity in a random frame instead of
+        the neutral pose.
+    """
+
+    corpus: str = "corpus"
+    out: str = "runs/default"
+    preset: str = "small"
+    steps: int = 20000
+    batch: int = 16
+    vertices: int = 1024
+    lr: float = 1e-3
+    lr_min: float = 2e-5
+    warmup: int = 200
+    discriminator: bool = True
+    d_lr: float = 2e-4
+    weights: LossWeights = dataclasses.field(default_factory=LossWeights)
+    dist_vertices: int = 256
+    identity_frame: float = 0.0
+    seed: int = 0
+    val_every: int = 500
+    val_triplets: int = 16
+    ckpt_every: int = 100
+    log_every: int = 10
+    device: str = "cpu"
+    amp: bool = True
+    threads: int = 0
+
+    def to_dict(self) -> dict:
+        """JSON-ready form."""
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "TrainConfig":
+        """Inverse of :meth:`to_dict`."""
+        d = dict(d)
+        d["weights"] = LossWeights(**d.get("weights", {}))
+        return TrainConfig(**d)
+
+
+def learning_rate(config: TrainConfig, step: int) -> float:
+    """Warm-up then cosine decay."""
+    if step < config.warmup:
+        return config.lr * (step + 1) / config.warmup
+    progress = min(1.0, (step - config.warmup) / max(1, config.steps - config.warmup))
+    return config.lr_min + 0.5 * (config.lr - config.lr_min) * (1 + math.cos(math.pi * progress))
+
+
+def edge_subset(edges: torch.Tensor, n_edges: int, generator: torch.Generator) -> tuple:
+    """Vertices of ``n_edges`` random edges and those edges re-indexed into them.
+
+    Returns
+    -------
+    tuple
+        ``(vertex indices (S,), edges (n_edges, 2) into them)``.
+    """
+    pick = torch.randperm(edges.shape[0], generator=generator)[:n_edges]
+    chosen = edges[pick]  # (n, 2)
+    vertices, inverse = torch.unique(chosen, return_inverse=True)
+    return vertices, inverse.reshape(-1, 2)
+
+
+@dataclasses.dataclass
+class Batch:
+    """Model inputs for one step: a vertex subset plus whole-mesh centres."""
+
+    pose: torch.Tensor  # (B, S, 3)
+    identity: torch.Tensor  # (B, S, 3)
+    gt: torch.Tensor  # (B, S, 3)
+    pose_centre: torch.Tensor  # (B, 1, 3)
+    identity_centre: torch.Tensor  # (B, 1, 3)
+    edges: torch.Tensor  # (E, 2) into the subset
+
+
+def make_batch(triplets: Triplets, edges, n_vertices: int, generator, device) -> Batch:
+    """Cut a vertex subset out of whole-mesh triplets (``n_vertices == 0``: keep all)."""
+    if n_vertices:
+        index, sub_edges = edge_subset(edges, n_vertices // 2, generator)
+    else:
+        index, sub_edges = torch.arange(triplets.pose.shape[1]), edges
+    return Batch(
+        pose=triplets.pose[:, index].to(device),
+        identity=triplets.identity[:, index].to(device),
+        gt=triplets.gt[:, index].to(device),
+        pose_centre=centre_xy(triplets.pose).to(device),
+        identity_centre=centre_xy(triplets.identity).to(device),
+        edges=sub_edges.to(device),
+    )
+
+
+def generator_losses(
+    pred, batch: Batch, fake_logits, weights: LossWeights, dist_vertices, generator
+) -> dict:
+    """Every generator loss term and their weighted total (``"total"``)."""
+    terms = {
+        "rec": CM2 * reconstruction_loss(pred, batch.gt),
+        "edge": edge_loss(pred, batch.identity, batch.edges),
+        "dist": CM2
+        * distance_loss(pred, batch.gt, max_vertices=dist_vertices, generator=generator),
+    }
+    total = weights.reconstruction * terms["rec"] + weights.edge * terms["edge"]
+    total = total + weights.distance * terms["dist"]
+    if fake_logits is not None:
+        terms["adv"] = generator_adversarial_loss(fake_logits)
+        total = total + weights.adversarial * terms["adv"]
+    terms["total"] = total
+    return terms
+
+
+class Trainer:
+    """Owns the models, optimisers, RNG states and the run folder."""
+
+    def __init__(self, config: TrainConfig):
+        self.config = config
+        self.rank = int(os.environ.get("RANK", 0))
+        self.world = int(os.environ.get("WORLD_SIZE", 1))
+        self.device = torch.device(config.device)
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        if self.world > 1 and not torch.distributed.is_initialized():
+            backend = "nccl" if self.device.type == "cuda" else "gloo"
+            torch.distributed.init_process_group(backend)
+        if self.device.type == "cuda" and self.world > 1:
+            self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+            torch.cuda.set_device(self.device)
+        self.out = Path(config.out)
+        self.corpus = Corpus(config.corpus)
+        self.edges = mesh_edges(self.corpus.faces)
+        torch.manual_seed(config.seed)
+        self.model_config = PRESETS[config.preset]
+        self.generator = Generator(self.model_config).to(self.device)
+        self.discriminator = Discriminator(self.model_config).to(self.device)
+        self.g_opt = torch.optim.Adam(self.generator.parameters(), lr=config.lr, betas=(0.9, 0.99))
+        self.d_opt = torch.optim.Adam(
+            self.discriminator.parameters(), lr=config.d_lr, betas=(0.5, 0.99)
+        )
+        self.g, self.d = self.generator, self.discriminator
+        if self.world > 1:
+            ddp = torch.nn.parallel.DistributedDataParallel
+            self.g = ddp(self.generator)
+            self.d = ddp(self.discriminator)
+        self.rng = np.random.default_rng([config.seed, self.rank])
+        self.torch_rng = torch.Generator().manual_seed(config.seed * 1000 + self.rank)
+        self.step = 0
+        self.metrics = {}
+        self.writer = None
+
+    # -- one step -----------------------------------------------------------------------
+    def train_step(self) -> dict:
+        """Sample a batch, update G (and D); returns the loss terms as floats."""
+        cfg = self.config
+        for group in self.g_opt.param_groups:
+            group["lr"] = learning_rate(cfg, self.step)
+        frame_identity = self.rng.random() < cfg.identity_frame
+        triplets = self.corpus.sample("train", cfg.batch, self.rng, identity_frame=frame_identity)
+        batch = make_batch(triplets, self.edges, cfg.vertices, self.torch_rng, self.device)
+        autocast = torch.autocast(
+            "cuda", dtype=torch.bfloat16, enabled=cfg.amp and self.device.type == "cuda"
+        )
+        with autocast:
+            pred = self.g(batch.pose, batch.identity, batch.pose_centre, batch.identity_centre)
+            fake_logits = self.d(pred - centre_xy(pred)) if cfg.discriminator else None
+            terms = generator_losses(
+                pred.float(), batch, fake_logits, cfg.weights, cfg.dist_vertices, self.torch_rng
+            )
+        self.g_opt.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        self.g_opt.step()
+        if cfg.discriminator:
+            with autocast:
+                real = self.d(batch.gt - centre_xy(batch.gt))
+                fake = self.d(pred.detach() - centre_xy(pred.detach()))
+                terms["disc"] = discriminator_loss(real.float(), fake.float())
+            self.d_opt.zero_grad(set_to_none=True)
+            terms["disc"].backward()
+            self.d_opt.step()
+        self.step += 1
+        return {k: float(v) for k, v in terms.items()}
+
+    # -- validation ---------------------------------------------------------------------
+    @torch.no_grad()
+    def validate(self) -> dict:
+        """RMSE and Hausdorff (metres) on each split's first evaluation triplets."""
+        self.generator.eval()
+        report = {}
+        for split in VAL_SPLITS:
+            t = self.corpus.eval_triplets(split)
+            k = self.config.val_triplets
+            preds = torch.cat(
+                [
+                    self.generator(
+                        t.pose[i : i + 4].to(self.device), t.identity[i : i + 4].to(self.device)
+                    ).cpu()
+                    for i in range(0, k, 4)
+                ]
+            )
+            gt, pose = t.gt[:k], t.pose[:k]
+            report[split] = {
+                "rmse_m": float((preds - gt).norm(dim=-1).pow(2).mean(dim=1).sqrt().mean()),
+                "hausdorff_m": float(hausdorff_batch(preds.numpy(), gt.numpy()).mean()),
+                "copy_rmse_m": float((pose - gt).norm(dim=-1).pow(2).mean(dim=1).sqrt().mean()),
+            }
+        self.generator.train()
+        return report
+
+    # -- checkpoints ----------------------------------------------------------------------
+    def _rng_states(self) -> list:
+        state = {"numpy": self.rng.bit_generator.state, "torch": self.torch_rng.get_state()}
+        if self.world == 1:
+            return [state]
+        gathered = [None] * self.world
+        torch.distributed.all_gather_object(gathered, state)
+        return gathered
+
+    def save(self) -> None:
+        """Write ``last.pt`` atomically (rank 0), with every rank's RNG state."""
+        states = self._rng_states()
+        if self.rank != 0:
+            return
+        save_checkpoint(
+            self.out / "last.pt",
+            {
+                "model_config": self.model_config.to_dict(),
+                "train_config": self.config.to_dict(),
+                "topology": self.corpus.config.topology,
+                "n_vertices": self.corpus.n_vertices,
+                "step": self.step,
+                "corpus": {
+                    "seed": self.corpus.config.seed,
+                    "digest": self.corpus.manifest["digest"],
+                },
+                "metrics": self.metrics,
+                "generator": self.generator.state_dict(),
+                "discriminator": self.discriminator.state_dict(),
+                "g_opt": self.g_opt.state_dict(),
+                "d_opt": self.d_opt.state_dict(),
+                "rng": states,
+            },
+        )
+
+    def resume(self) -> bool:
+        """Load ``last.pt`` if present; returns whether it did."""
+        path = self.out / "last.pt"
+        if not path.exists():
+            return False
+        data = read_checkpoint(path)
+        self.generator.load_state_dict(data["generator"])
+        self.discriminator.load_state_dict(data["discriminator"])
+        self.g_opt.load_state_dict(data["g_opt"])
+        self.d_opt.load_state_dict(data["d_opt"])
+        self.step = int(data["step"])
+        self.metrics = data.get("metrics", {})
+        state = data["rng"][self.rank]
+        self.rng.bit_generator.state = state["numpy"]
+        self.torch_rng.set_state(state["torch"])
+        return True
+
+    # -- logging --------------------------------------------------------------------------
+    def log(self, record: dict) -> None:
+        """Append to ``log.jsonl``; mirror scalars to TensorBoard when installed."""
+        if self.rank != 0:
+            return
+        with open(self.out / "log.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+        if self.writer is not None:
+            for key, value in record.items():
+                if isinstance(value, (int, float)) and key != "step":
+                    self.writer.add_scalar(key, value, record["step"])
+                elif isinstance(value, dict):
+                    for split, numbers in value.items():
+                        for name, number in numbers.items():
+                            self.writer.add_scalar(f"{key}/{split}/{name}", number, record["step"])
+
+    def _open_log(self) -> None:
+        """Drop log lines past the resumed step, so a resumed run's log has no repeats."""
+        path = self.out / "log.jsonl"
+        if self.rank != 0:
+            return
+        if path.exists():
+            lines = [
+                ln
+                for ln in path.read_text().splitlines()
+                if ln and json.loads(ln)["step"] <= self.step
+            ]
+            path.write_text("".join(ln + "\n" for ln in lines))
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(self.out / "tensorboard"))
+        except ImportError:
+            self.writer = None
+
+    # -- the loop -------------------------------------------------------------------------
+    def fit(self, resume: bool = False, progress: bool = True) -> dict:
+        """Train to ``config.steps``; returns the last validation metrics."""
+        cfg = self.config
+        self.out.mkdir(parents=True, exist_ok=True)
+        if resume:
+            self.resume()
+        self._open_log()
+        bar = tqdm(
+            total=cfg.steps,
+            initial=self.step,
+            desc="sst-train",
+            disable=not progress or self.rank != 0,
+        )
+        start = time.perf_counter()
+        while self.step < cfg.steps:
+            terms = self.train_step()
+            bar.update(1)
+            if self.step % cfg.log_every == 0:
+                bar.set_postfix(
+                    rec_cm2=f"{terms['rec']:.3g}", lr=f"{learning_rate(cfg, self.step):.2g}"
+                )
+                self.log({"step": self.step, "time_s": time.perf_counter() - start, **terms})
+            if self.step % cfg.val_every == 0 or self.step == cfg.steps:
+                if self.rank == 0:
+                    self.metrics = {"step": self.step, **self.validate()}
+                    self.log(
+                        {
+                            "step": self.step,
+                            "val": {k: v for k, v in self.metrics.items() if k != "step"},
+                        }
+                    )
+                    plot_curves(self.out / "log.jsonl", self.out / "curves.png")
+            if self.step % cfg.ckpt_every == 0 or self.step == cfg.steps:
+                self.save()
+        bar.close()
+        return self.metrics
+
+
+def plot_curves(log_path, png_path) -> None:
+    """Loss and validation-RMSE curves from a run's ``log.jsonl``, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sst_core.io import atomic_path
+
+    records = [json.loads(ln) for ln in Path(log_path).read_text().splitlines() if ln]
+    train = [r for r in records if "rec" in r]
+    val = [r for r in records if "val" in r]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    if train:
+        steps = [r["step"] for r in train]
+        for key in ("rec", "dist", "edge", "adv", "disc"):
+            if key in train[0]:
+                ax1.plot(steps, [r[key] for r in train], label=key, lw=0.8)
+        ax1.set_yscale("log")
+        ax1.set_xlabel("step")
+        ax1.set_title("training losses (rec, dist in cm²)")
+        ax1.legend()
+    if val:
+        steps = [r["step"] for r in val]
+        for split in val[0]["val"]:
+            ax2.plot(
+                steps, [1000 * r["val"][split]["rmse_m"] for r in val], marker=".", label=split
+            )
+        ax2.plot(
+            steps,
+            [1000 * r["val"]["val_unseen_identity"]["copy_rmse_m"] for r in val],
+            "k--",
+            label="copy input (val_unseen_identity)",
+        )
+        ax2.set_xlabel("step")
+        ax2.set_ylabel("RMSE (mm)")
+        ax2.set_title("validation RMSE at full resolution")
+        ax2.legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(png_path, force=True) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)
+    plt.close(fig)
+
+
+def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> dict:
+    """Run (or resume) a training run; returns its last validation metrics."""
+    return Trainer(config).fit(resume=resume, progress=progress)
