@@ -33,6 +33,8 @@ def _check_pair(pred, target, ndims: tuple[int, ...]) -> tuple[np.ndarray, np.nd
     if pred.ndim not in ndims:
         wanted = " or ".join({2: "(V, 3)", 3: "(T, V, 3)"}[n] for n in ndims)
         raise ValueError(f"pred must have shape {wanted}, got {pred.shape}")
+    if pred.shape[-2] == 0:
+        raise ValueError("pred and target need at least one vertex")
     return pred, target
 
 
@@ -80,12 +82,12 @@ def rmse(pred, target):
     Returns
     -------
     float or np.ndarray
-        A float for ``(V, 3)``, shape ``(T,)`` for ``(T, V, 3)``.  ``V == 0`` gives NaN.
+        A float for ``(V, 3)``, shape ``(T,)`` for ``(T, V, 3)``.
 
     Raises
     ------
     ValueError
-        On mismatched or unsupported shapes.
+        On mismatched or unsupported shapes, or ``V == 0``.
     """
     pred, target = _check_pair(pred, target, (2, 3))
     out = np.sqrt(np.square(pred - target).sum(axis=-1).mean(axis=-1))  # () or (T,)
@@ -146,6 +148,11 @@ def hausdorff_batch(pred, target) -> np.ndarray:
     -------
     np.ndarray
         Shape ``(T,)``.
+
+    Raises
+    ------
+    ValueError
+        On mismatched or unsupported shapes, or ``V == 0``.
     """
     pred, target = _check_pair(pred, target, (3,))
     return np.array([_symmetric_hausdorff(p, t) for p, t in zip(pred, target)])  # (T,)
@@ -229,6 +236,11 @@ def pmd(pred, target) -> float:
     Returns
     -------
     float
+
+    Raises
+    ------
+    ValueError
+        On mismatched or unsupported shapes, or ``V == 0``.
     """
     pred, target = _check_pair(pred, target, (2, 3))
 
@@ -302,15 +314,18 @@ def frame_metrics(pred, target) -> FrameMetrics:
     Parameters
     ----------
     pred, target : np.ndarray or torch.Tensor
-        Vertices, shape ``(V, 3)``, ``V >= 1``.
+        Vertices, shape ``(V, 3)``.
 
     Returns
     -------
     FrameMetrics
+
+    Raises
+    ------
+    ValueError
+        On mismatched or unsupported shapes, or ``V == 0``.
     """
     pred, target = _check_pair(pred, target, (2,))
-    if len(pred) == 0:
-        raise ValueError("frame_metrics needs at least one vertex")
     err = per_vertex_error(pred, target)  # (V,)
     return FrameMetrics(
         rmse_m=rmse(pred, target),
