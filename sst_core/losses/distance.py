@@ -10,9 +10,9 @@ temporaries instead of ``O(B V^2)``, for roughly one extra forward pass of compu
 estimate of the same mean).
 
 Measured on 2 shared CPU cores, float32, ``B = 1``, ``V = 12,272``, default ``chunk``
-(341 rows a block): forward plus backward in about 2.5 s, peak resident memory 0.4 GiB
-above the process's baseline (``ru_maxrss``); the dense matrices would need several GiB
-(about 0.39 GiB already at ``V = 3,000``, growing as ``V^2``).
+(341 rows a block): forward plus backward in 3 to 8 s, peak resident memory 0.35 to
+0.4 GiB above the process's baseline (``ru_maxrss``).  One block over the whole matrix
+needs 0.86 GiB already at ``V = 6,000`` and grows as ``V^2`` (about 3.6 GiB at 12,272).
 """
 
 from __future__ import annotations
