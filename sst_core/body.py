@@ -133,9 +133,7 @@ def _anny(topology: str, with_local_changes: bool):
 
     _say_first_build(topology)
     start = time.perf_counter()
-    model = anny.Anny(
-        topology=topology, local_changes="default" if with_local_changes else "none"
-    )
+    model = anny.Anny(topology=topology, local_changes="default" if with_local_changes else "none")
     model = model.float().eval()
     for p in model.parameters():
         p.requires_grad_(False)
@@ -259,7 +257,9 @@ class BodyModel:
         self.n_vertices = TOPOLOGIES[topology]
         self.reference_root_height = 1.0
         reference = self.rest_shape([Identity("reference", {})])
-        self.reference_root_height = float(reference.bone_poses[0, 0, 2, 3] + reference.floor_shift[0])
+        self.reference_root_height = float(
+            reference.bone_poses[0, 0, 2, 3] + reference.floor_shift[0]
+        )
 
     @property
     def faces(self) -> np.ndarray:
@@ -324,7 +324,9 @@ class BodyModel:
         return torch.zeros(batch, self.n_bones, 3), torch.zeros(batch, 3)
 
     @torch.no_grad()
-    def pose(self, rest: RestShape, rotvecs: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+    def pose(
+        self, rest: RestShape, rotvecs: torch.Tensor, translation: torch.Tensor
+    ) -> torch.Tensor:
         """Pose rest shapes.
 
         Parameters

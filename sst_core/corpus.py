@@ -236,6 +236,17 @@ def build_corpus(out, config: CorpusConfig = CorpusConfig(), progress: bool = Tr
     return builder.out / "manifest.json"
 
 
+def motion_entry(motion) -> dict:
+    """A motion's manifest entry: name, split, frames, fps, tags."""
+    return {
+        "name": motion.name,
+        "split": motion.split,
+        "frames": motion.n_frames,
+        "fps": motion.fps,
+        "tags": list(motion.tags),
+    }
+
+
 def _manifest(builder: _Builder, identities: list) -> dict:
     motions = [motion_library.get_motion(n) for n in builder.motion_names]
     return {
@@ -244,16 +255,7 @@ def _manifest(builder: _Builder, identities: list) -> dict:
         "digest": builder.digest,
         "n_vertices": get_body(builder.config.topology).n_vertices,
         "identities": [dict(i.to_dict(), split=s) for i, s in identities],
-        "motions": [
-            {
-                "name": m.name,
-                "split": m.split,
-                "frames": m.n_frames,
-                "fps": m.fps,
-                "tags": list(m.tags),
-            }
-            for m in motions
-        ],
+        "motions": [motion_entry(m) for m in motions],
         "splits": {
             s: dict(zip(("source", "target", "motions"), split_definition(s))) for s in SPLITS
         },

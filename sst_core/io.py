@@ -14,6 +14,8 @@ import os
 import pathlib
 import re
 import secrets
+import shutil
+import tempfile
 
 import numpy as np
 import trimesh
@@ -368,12 +370,27 @@ def read_sequence(
     ((100, 12272, 3), 'frame_0001.ply')
     """
     folder = pathlib.Path(folder)
+    paths = sequence_files(folder, max_frames)
+    frames = [v for _, v, _ in _checked_frames(paths, expect_vertices, topology)]
+    vertices = np.stack(frames)  # (T, V, 3)
+    if y_up:
+        vertices = y_up_to_z_up(vertices)
+    _check_body(folder, vertices, y_up)
+    return Sequence(vertices=vertices, faces=_load(paths[0])[1], paths=paths)
+
+
+def sequence_files(folder, max_frames: int | None = None) -> list:
+    """The mesh files of a sequence folder, in natural order, checked as for reading."""
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"max_frames must be at least 1, got {max_frames}")
-    paths = _frame_files(folder)[:max_frames]
+    return _frame_files(pathlib.Path(folder))[:max_frames]
+
+
+def _checked_frames(paths: list, expect_vertices, topology):
+    """Yield ``(path, vertices, faces)`` per frame, each checked against the first."""
     first_vertices, faces = _load(paths[0])
     _check_count(paths[0], len(first_vertices), expect_vertices, topology)
-    frames = [first_vertices]
+    yield paths[0], first_vertices, faces
     for path in paths[1:]:
         vertices, frame_faces = _load(path)
         if len(vertices) != len(first_vertices):
@@ -382,12 +399,66 @@ def read_sequence(
         if not np.array_equal(frame_faces, faces):
             raise InputError(path, f"faces differ from the first frame {paths[0].name} "
                                    f"({len(frame_faces):,} and {len(faces):,} triangles)")
-        frames.append(vertices)
-    vertices = np.stack(frames)  # (T, V, 3)
-    if y_up:
-        vertices = y_up_to_z_up(vertices)
-    _check_body(folder, vertices, y_up)
-    return Sequence(vertices=vertices, faces=faces, paths=paths)
+        yield path, vertices, frame_faces
+
+
+def iter_sequence(
+    folder,
+    *,
+    y_up: bool = False,
+    expect_vertices: int | None = None,
+    topology: str | None = None,
+    max_frames: int | None = None,
+):
+    """Read a sequence folder lazily, one frame at a time (bounded memory).
+
+    The checks are those of :func:`read_sequence`, except that the up-axis and units
+    checks look at each frame rather than the median one.
+
+    Yields
+    ------
+    tuple
+        ``(path, vertices (V, 3) float32)`` per frame, in natural order.
+    """
+    paths = sequence_files(folder, max_frames)
+    for path, vertices, _ in _checked_frames(paths, expect_vertices, topology):
+        if y_up:
+            vertices = y_up_to_z_up(vertices)
+        _check_body(path, vertices[None], y_up)
+        yield path, vertices
+
+
+@contextlib.contextmanager
+def atomic_folder(path, *, force: bool = False):
+    """Fill a folder under a temporary name, then rename it into place.
+
+    An existing non-empty ``path`` is an :class:`InputError` unless ``force``; with it,
+    the old folder is replaced only once the new one is complete. If the block fails,
+    nothing of it is left and ``path`` is as it was.
+
+    Yields
+    ------
+    pathlib.Path
+        The temporary folder to write into.
+    """
+    path = pathlib.Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(path, "exists and is not a folder")
+    if path.is_dir() and any(path.iterdir()) and not force:
+        raise InputError(path, "exists and is not empty; pass --force to replace it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    staging = pathlib.Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        yield staging
+        old = None
+        if path.exists():
+            old = path.with_name(f".{path.name}.old.{secrets.token_hex(4)}")
+            os.replace(path, old)
+        os.replace(staging, path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 # -- writing ----------------------------------------------------------------------------------

@@ -151,6 +151,10 @@ class Generator(nn.Module):
         self.stage_norms = nn.ModuleList(nn.InstanceNorm1d(b) for b in config.decoder)
         self.blocks = nn.ModuleList(AdaptiveResBlock(b) for b in config.decoder)
         self.head = nn.Conv1d(config.decoder[-1], 3, 1)
+        # a zero head starts the generator at "copy the posed input" rather than at a
+        # random deformation of up to output_scale metres
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
 
     def features(self, pose: torch.Tensor) -> torch.Tensor:
         """Encoder features of centred posed vertices ``(B, V, 3)`` -> ``(B, C, V)``."""

@@ -34,7 +34,7 @@ from sst_core.losses import (
     generator_adversarial_loss,
     reconstruction_loss,
 )
-from sst_core.metrics import hausdorff_batch
+from sst_core.metrics import hausdorff_batch, rmse
 from sst_core.model import PRESETS, Discriminator, Generator, centre_xy
 
 CM2 = 1e4  # m² -> cm²
@@ -241,7 +241,7 @@ class Trainer:
             terms["disc"].backward()
             self.d_opt.step()
         self.step += 1
-        return {k: float(v) for k, v in terms.items()}
+        return {k: float(v.detach()) for k, v in terms.items()}
 
     # -- validation ---------------------------------------------------------------------
     @torch.no_grad()
@@ -262,9 +262,9 @@ class Trainer:
             )
             gt, pose = t.gt[:k], t.pose[:k]
             report[split] = {
-                "rmse_m": float((preds - gt).norm(dim=-1).pow(2).mean(dim=1).sqrt().mean()),
-                "hausdorff_m": float(hausdorff_batch(preds.numpy(), gt.numpy()).mean()),
-                "copy_rmse_m": float((pose - gt).norm(dim=-1).pow(2).mean(dim=1).sqrt().mean()),
+                "rmse_m": float(rmse(preds, gt).mean()),
+                "hausdorff_m": float(hausdorff_batch(preds, gt).mean()),
+                "copy_rmse_m": float(rmse(pose, gt).mean()),
             }
         self.generator.train()
         return report

@@ -1,0 +1,67 @@
+"""``sst-train``: train the generator (with or without the discriminator), resumable.
+
+Every :class:`~sst_core.train.TrainConfig` field is an option; ``--resume`` continues
+the run in ``--out`` from its last checkpoint. Multi-process::
+
+    torchrun --nproc_per_node 2 -m sst_core.cli.train --corpus corpus --out runs/ddp
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+
+from sst_core.cli.common import run
+from sst_core.corpus import Corpus
+from sst_core.model import PRESETS
+from sst_core.train import TrainConfig, train
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command line, generated from :class:`TrainConfig`."""
+    p = argparse.ArgumentParser(prog="sst-train", description=__doc__.split("\n")[0])
+    defaults = TrainConfig()
+    for field in dataclasses.fields(TrainConfig):
+        if field.name in ("weights", "discriminator", "amp"):
+            continue
+        value = getattr(defaults, field.name)
+        kwargs = {"choices": list(PRESETS)} if field.name == "preset" else {}
+        flag = f"--{field.name.replace('_', '-')}"
+        p.add_argument(flag, type=type(value), default=value, **kwargs)
+    p.add_argument("--no-discriminator", action="store_true", help="the paper's variant without D")
+    p.add_argument("--no-amp", action="store_true", help="no bf16 autocast on CUDA")
+    for name in ("adversarial", "reconstruction", "edge", "distance"):
+        p.add_argument(f"--w-{name}", type=float, default=getattr(defaults.weights, name))
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    return p
+
+
+def config_from_args(args) -> TrainConfig:
+    """Build the config the parsed arguments describe."""
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
+              if f.name not in ("weights", "discriminator", "amp")}  # fmt: skip
+    config = TrainConfig(**values, discriminator=not args.no_discriminator, amp=not args.no_amp)
+    for name in ("adversarial", "reconstruction", "edge", "distance"):
+        setattr(config.weights, name, getattr(args, f"w_{name}"))
+    return config
+
+
+def _main(argv) -> int:
+    args = parser().parse_args(argv)
+    config = config_from_args(args)
+    Corpus(config.corpus)  # a missing corpus fails here, in one line
+    metrics = train(config, resume=args.resume)
+    json.dump(metrics, sys.stdout, indent=1)
+    print()
+    return 0
+
+
+def main(argv=None) -> int:
+    """Entry point of ``sst-train``."""
+    return run(_main, argv, prog="sst-train", catch=(KeyError, FileNotFoundError))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

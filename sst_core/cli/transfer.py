@@ -1,0 +1,44 @@
+"""``sst-transfer IDENTITY SEQ_DIR -o OUT_DIR``: give a posed sequence an identity's shape."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from sst_core.cli.common import run
+from sst_core.sequence import transfer_files
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command line."""
+    p = argparse.ArgumentParser(prog="sst-transfer", description=__doc__)
+    p.add_argument("identity", help="identity mesh (PLY, OBJ, OFF, STL, GLB)")
+    p.add_argument("seq_dir", help="folder of posed frames, one mesh file each")
+    p.add_argument("-o", "--out", required=True, help="output folder (one mesh per frame)")
+    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: shipped)")
+    p.add_argument("--batch", type=int, default=8, help="frames per forward pass")
+    p.add_argument("--device", default=None, choices=["cpu", "cuda"])
+    p.add_argument("--y-up", action="store_true", help="inputs are Y up; convert to Z up")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    return p
+
+
+def _main(argv) -> int:
+    args = parser().parse_args(argv)
+    if args.batch < 1:
+        parser().error("--batch must be at least 1")
+    written = transfer_files(
+        args.identity, args.seq_dir, args.out, checkpoint=args.checkpoint,
+        batch_size=args.batch, device=args.device, force=args.force, y_up=args.y_up,
+    )  # fmt: skip
+    print(f"wrote {len(written)} frames to {args.out}")
+    return 0
+
+
+def main(argv=None) -> int:
+    """Entry point of ``sst-transfer``."""
+    return run(_main, argv, prog="sst-transfer")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""Transfer a folder of posed mesh files: validate, stream through the model, write.
+
+Inputs are checked before anything is written; outputs go to a staging folder that is
+renamed into place when every frame is done, so a bad frame or an interruption leaves
+the output folder as it was.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tqdm import tqdm
+
+from sst_core.checkpoint import load_checkpoint
+from sst_core.io import (
+    WRITE_SUFFIXES,
+    atomic_folder,
+    iter_sequence,
+    read_mesh,
+    sequence_files,
+    write_mesh,
+)
+from sst_core.transfer import load_pretrained, transfer_stream
+
+
+def transfer_files(
+    identity,
+    seq_dir,
+    out_dir,
+    checkpoint=None,
+    batch_size: int = 8,
+    device: str | None = None,
+    force: bool = False,
+    y_up: bool = False,
+    progress: bool = True,
+) -> list:
+    """Write one transferred mesh per input frame, under the same file name.
+
+    Frames in formats that cannot be written (OFF, STL, GLB) are written as PLY with the
+    same stem.
+
+    Parameters
+    ----------
+    identity : path-like
+        Identity mesh file.
+    seq_dir, out_dir : path-like
+        Folder of posed frames; folder to write (must not exist unless ``force``).
+    checkpoint : path-like, optional
+        Model checkpoint; the shipped model by default.
+    batch_size : int
+        Frames per forward pass (memory is bounded by it, not by the sequence length).
+    device : str, optional
+        ``cpu`` or ``cuda``.
+    force : bool
+        Replace an existing output folder.
+    y_up : bool
+        Inputs are Y up; outputs are written Z up.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    model = load_checkpoint(checkpoint) if checkpoint is not None else load_pretrained()
+    if device is not None:
+        model = model.to(device)
+    expect = {"expect_vertices": model.n_vertices, "topology": model.topology}
+    ident = read_mesh(identity, y_up=y_up, **expect)
+    paths = sequence_files(seq_dir)
+    for _ in iter_sequence(seq_dir, y_up=y_up, **expect):  # validate every frame first
+        pass
+    out_dir = Path(out_dir)
+    written = []
+    with atomic_folder(out_dir, force=force) as staging:
+        frames = (v for _, v in iter_sequence(seq_dir, y_up=y_up, **expect))
+        outputs = transfer_stream(model, ident.vertices, frames, batch_size, device)
+        bar = tqdm(total=len(paths), desc="sst-transfer", unit="frame", disable=not progress)
+        for path, vertices in zip(paths, outputs):
+            writable = path.suffix.lower() in WRITE_SUFFIXES
+            name = path.name if writable else path.with_suffix(".ply").name
+            write_mesh(staging / name, vertices, ident.faces)
+            written.append(out_dir / name)
+            bar.update(1)
+        bar.close()
+    return written
