@@ -3,6 +3,7 @@
 A checkpoint is a ``torch.save`` dict::
 
     format          int
+    method          "sst" or a baseline's name
     model_config    ModelConfig.to_dict()
     train_config    TrainConfig as a dict (empty for exported models)
     topology        body-model topology id
@@ -25,7 +26,7 @@ import torch
 
 from sst_core.errors import InputError
 from sst_core.io import atomic_write_bytes
-from sst_core.model import Generator, ModelConfig
+from sst_core.model import Generator, ModelConfig, build_generator
 
 FORMAT = 1
 NORMALISATION = "inputs centred on their horizontal bounding-box centre; z kept (floor z=0)"
@@ -61,7 +62,7 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
     """
     path = Path(path)
     data = read_checkpoint(path)
-    model = Generator(ModelConfig.from_dict(data["model_config"]))
+    model = build_generator(data.get("method", "sst"), ModelConfig.from_dict(data["model_config"]))
     state = {k: v.float() for k, v in data["generator"].items()}
     model.load_state_dict(state)
     model.topology = data["topology"]
@@ -76,7 +77,16 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
 def export_checkpoint(source, target, half: bool = True) -> Path:
     """Strip a training checkpoint to what inference needs (fp16 weights by default)."""
     data = read_checkpoint(source)
-    keep = ("model_config", "train_config", "topology", "n_vertices", "step", "corpus", "metrics")
+    keep = (
+        "method",
+        "model_config",
+        "train_config",
+        "topology",
+        "n_vertices",
+        "step",
+        "corpus",
+        "metrics",
+    )
     out = {k: data[k] for k in keep if k in data}
     dtype = torch.float16 if half else torch.float32
     out["generator"] = {k: v.to(dtype) for k, v in data["generator"].items()}

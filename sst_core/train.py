@@ -35,7 +35,7 @@ from sst_core.losses import (
     reconstruction_loss,
 )
 from sst_core.metrics import hausdorff_batch, rmse
-from sst_core.model import PRESETS, Discriminator, Generator, centre_xy
+from sst_core.model import PRESETS, Discriminator, build_generator, centre_xy
 
 CM2 = 1e4  # m² -> cm²
 VAL_SPLITS = ("train", "val_unseen_identity", "val_unseen_motion", "val_unseen_both", "detail")
@@ -51,6 +51,8 @@ class TrainConfig:
         Corpus folder and run folder (checkpoints, log, curves).
     preset : str
         Model widths, a key of :data:`sst_core.model.PRESETS`.
+    method : str
+        ``sst`` (the paper's network) or a baseline of :mod:`sst_core.baselines`.
     steps, batch : int
         Optimisation steps and triplets per step (per process).
     vertices : int
@@ -64,6 +66,9 @@ class TrainConfig:
         Discriminator learning rate.
     dist_vertices : int
         Vertices the distance-matrix loss samples per step (bounded memory).
+    ckpt_every, keep_every : int
+        Steps between writes of ``last.pt``; between kept snapshots ``step_NNNNNN.pt``
+        (0: none), which let methods be compared at the same budget.
     identity_frame : float
         Probability that a batch shows the target identity in a random frame instead of
         the neutral pose.
@@ -72,6 +77,7 @@ class TrainConfig:
     corpus: str = "corpus"
     out: str = "runs/default"
     preset: str = "small"
+    method: str = "sst"
     steps: int = 20000
     batch: int = 16
     vertices: int = 1024
@@ -87,6 +93,7 @@ class TrainConfig:
     val_every: int = 500
     val_triplets: int = 16
     ckpt_every: int = 100
+    keep_every: int = 0
     log_every: int = 10
     device: str = "cpu"
     amp: bool = True
@@ -194,7 +201,7 @@ class Trainer:
         self.edges = mesh_edges(self.corpus.faces)
         torch.manual_seed(config.seed)
         self.model_config = PRESETS[config.preset]
-        self.generator = Generator(self.model_config).to(self.device)
+        self.generator = build_generator(config.method, self.model_config).to(self.device)
         self.discriminator = Discriminator(self.model_config).to(self.device)
         self.g_opt = torch.optim.Adam(self.generator.parameters(), lr=config.lr, betas=(0.9, 0.99))
         self.d_opt = torch.optim.Adam(
@@ -286,6 +293,7 @@ class Trainer:
         save_checkpoint(
             self.out / "last.pt",
             {
+                "method": self.config.method,
                 "model_config": self.model_config.to_dict(),
                 "train_config": self.config.to_dict(),
                 "topology": self.corpus.config.topology,
@@ -391,6 +399,8 @@ class Trainer:
                     plot_curves(self.out / "log.jsonl", self.out / "curves.png")
             if self.step % cfg.ckpt_every == 0 or self.step == cfg.steps:
                 self.save()
+            if cfg.keep_every and self.step % cfg.keep_every == 0:
+                self.save(f"step_{self.step:06d}.pt")
         bar.close()
         return self.metrics
 
