@@ -54,13 +54,9 @@ class Heatmap:
         return ERROR_LABEL if self.against_gt else DISPLACEMENT_LABEL
 
     def stats_text(self, frame: int) -> str:
-        """One line of the frame's mean, max and RMSE in mm."""
+        """One line of the frame's mean, max and RMSE in mm (the panel title says of what)."""
         m: FrameMetrics = self.stats[frame]
-        name = "error" if self.against_gt else "displacement"
-        return (
-            f"{name}: mean {m.mean_mm:.1f} mm   max {m.max_mm:.1f} mm   "
-            f"RMSE {m.rmse_m * 1000.0:.1f} mm"
-        )
+        return f"mean {m.mean_mm:.1f}  max {m.max_mm:.1f}  RMSE {m.rmse_m * 1000.0:.1f} mm"
 
 
 def default_clim(values_mm: np.ndarray) -> float:

@@ -78,9 +78,8 @@ class Inputs:
 
 
 def default_cache_dir() -> Path:
-    """``$SST_CACHE_DIR/viewer``, else ``~/.cache/sst/viewer``."""
-    root = os.environ.get("SST_CACHE_DIR")
-    return (Path(root) if root else Path.home() / ".cache" / "sst") / "viewer"
+    """``$SST_CACHE/viewer``, else ``~/.cache/sst/viewer`` (next to the demo's cache)."""
+    return Path(os.environ.get("SST_CACHE", Path.home() / ".cache" / "sst")) / "viewer"
 
 
 def load_inputs(
@@ -196,12 +195,12 @@ def run_transfer(
 
 def model_transfer_fn(model, batch_size: int = 8) -> TransferFn:
     """Wrap :func:`sst_core.transfer` on ``model`` as a :data:`TransferFn`."""
-    import sst_core
+    from sst_core.transfer import transfer
 
-    def transfer(identity, poses, progress):
-        return sst_core.transfer(model, identity, poses, batch_size=batch_size, progress=progress)
+    def run(identity, poses, progress):
+        return transfer(model, identity, poses, batch_size=batch_size, progress=progress)
 
-    return transfer
+    return run
 
 
 def load_viewer_data(

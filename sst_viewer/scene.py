@@ -162,6 +162,10 @@ class Explorer:
             title="sst-view",
         )
         self.plotter.set_background(BACKGROUND)
+        width, height = config.window_size
+        # text sizes were chosen for 320 x 400 pixel panels; keep their proportion
+        self._text_scale = min(width / len(self.panels) / 320, height / 400)
+        self.off_screen = off_screen
         self.meshes: dict[str, pv.PolyData] = {}
         self.actors: dict[str, pv.Actor] = {}
         self.texts: dict[str, pv.Text] = {}
@@ -215,8 +219,8 @@ class Explorer:
                     width=0.84,
                     height=0.12,
                     color=TEXT_COLOR,
-                    title_font_size=13,
-                    label_font_size=11,
+                    title_font_size=max(6, round(13 * self._text_scale)),
+                    label_font_size=max(5, round(11 * self._text_scale)),
                 ),
                 smooth_shading=False,
                 reset_camera=False,
@@ -235,7 +239,12 @@ class Explorer:
 
     def _text(self, text, position, size, horizontal="left", vertical="bottom") -> pv.Text:
         actor = self.plotter.add_text(
-            text, position=position, viewport=True, font_size=size, color=TEXT_COLOR, render=False
+            text,
+            position=position,
+            viewport=True,
+            font_size=max(3, round(size * self._text_scale)),
+            color=TEXT_COLOR,
+            render=False,
         )
         actor.prop.justification_horizontal = horizontal
         actor.prop.justification_vertical = vertical
@@ -277,6 +286,9 @@ class Explorer:
         lo = np.min([d.min(axis=(0, 1)) for d in drawn], axis=0)
         hi = np.max([d.max(axis=(0, 1)) for d in drawn], axis=0)
         centre = (lo + hi) / 2
+        # room for an orbit: a sphere around everything
+        radius = float(np.linalg.norm(hi - lo)) / 2
+        self._bounds = tuple(v for c in centre for v in (c - radius, c + radius))
         width, height = self.config.window_size
         aspect = (width / len(self.panels)) / height
         band_lo, band_hi = BODY_BAND
@@ -297,9 +309,18 @@ class Explorer:
 
     def reset_camera(self) -> None:
         """Back to the front view that fits the whole sequence."""
-        self.plotter.camera_position = self.home_camera
+        self.set_camera(self.home_camera)
+
+    def set_camera(self, camera_position) -> None:
+        """Place the shared camera (a pyvista camera position), clipping range included."""
+        self.plotter.camera_position = camera_position
         self.camera.view_angle = VIEW_ANGLE_DEG
-        self.plotter.renderers[0].ResetCameraClippingRange()
+        self.plotter.renderers[0].ResetCameraClippingRange(self._bounds)
+
+    def orbit(self, degrees: float) -> None:
+        """Turn the shared camera about the vertical axis through its focal point."""
+        self.camera.Azimuth(degrees)
+        self.plotter.renderers[0].ResetCameraClippingRange(self._bounds)
 
     def add_listener(self, listener: Callable[[PlaybackState, PlaybackState], None]) -> None:
         """Call ``listener(old, new)`` after every state change."""
@@ -338,12 +359,12 @@ class Explorer:
 
     def _counter_text(self) -> str:
         s = self.state
-        mode = f"playing {s.fps} fps" if s.playing else f"paused, {s.fps} fps"
         name = self.data.frame_names[s.frame] if self.data.frame_names else ""
-        return (
-            f"frame {s.frame} / {s.n_frames - 1}  {name}\n"
-            f"{mode}{', loop' if s.loop else ''}   h: help"
-        )
+        counter = f"frame {s.frame} / {s.n_frames - 1}  {name}"
+        if self.off_screen:
+            return counter  # figures and videos: no playback status
+        mode = f"playing {s.fps} fps" if s.playing else f"paused, {s.fps} fps"
+        return f"{counter}\n{mode}{', loop' if s.loop else ''}   h: help"
 
     # -- picking --------------------------------------------------------------------
 
