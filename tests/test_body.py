@@ -1,0 +1,126 @@
+import numpy as np
+import pytest
+import torch
+
+from sst_core.body import BodyModel, Garment, Identity, garment_offsets, get_body, vertex_normals
+
+TOPO = "notoes_collapse5pc"
+
+
+@pytest.fixture(scope="module")
+def body():
+    return get_body(TOPO)
+
+
+def random_pose(body, batch, seed, scale=0.3):
+    g = torch.Generator().manual_seed(seed)
+    rot = scale * torch.randn(batch, body.n_bones, 3, generator=g)
+    trans = 0.1 * torch.randn(batch, 3, generator=g)
+    return rot, trans
+
+
+def test_shapes_dtypes_and_floor(body):
+    ids = [Identity("a", {}), Identity("b", {"weight": 0.9, "height": 0.2})]
+    verts = body.rest_vertices(ids)
+    assert verts.shape == (2, 615, 3) and verts.dtype == torch.float32
+    assert body.faces.shape == (1226, 3) and body.faces.dtype == np.int64
+    np.testing.assert_allclose(verts[..., 2].amin(dim=1).numpy(), 0.0, atol=1e-6)
+    height = verts[..., 2].amax(dim=1)
+    assert 1.4 < float(height[0]) < 1.9  # the reference body is an adult
+    assert float(height[1]) < float(height[0])  # lower "height" phenotype is shorter
+
+
+def test_pose_matches_anny_forward(body):
+    """Posing through the wrapper equals anny's own forward (up to the floor shift)."""
+    ident = Identity("a", {"muscle": 0.8, "gender": 0.2})
+    rot, trans = random_pose(body, 3, 0)
+    ours = body.pose(body.rest_shape([ident]), rot, torch.zeros(3, 3))
+    import roma
+
+    delta = torch.eye(4).repeat(3, body.n_bones, 1, 1)
+    delta[..., :3, :3] = roma.rotvec_to_rotmat(rot)
+    rest = body.rest_shape([ident])
+    delta[:, 0, :3, 3] = rest.bone_poses[0, 0, :3, 3]
+    pheno = {k: torch.tensor([v]) for k, v in ident.phenotype.items()}
+    theirs = body.model(pose_parameters=delta, phenotype_kwargs=pheno)["vertices"].float()
+    theirs[..., 2] += rest.floor_shift
+    torch.testing.assert_close(ours, theirs, atol=1e-5, rtol=0)
+
+
+def test_batched_equals_one_at_a_time(body):
+    ids = [Identity(f"i{k}", {"weight": w}) for k, w in enumerate((0.1, 0.5, 0.9))]
+    rot, trans = random_pose(body, 3, 1)
+    together = body.pose(body.rest_shape(ids), rot, trans)
+    for k, ident in enumerate(ids):
+        alone = body.pose(body.rest_shape([ident]), rot[k : k + 1], trans[k : k + 1])
+        torch.testing.assert_close(together[k : k + 1], alone, atol=1e-5, rtol=0)
+
+
+def test_vertical_translation_scales_with_leg_length(body):
+    short, tall = Identity("s", {"height": 0.1}), Identity("t", {"height": 0.9})
+    rest = body.rest_shape([short, tall])
+    assert float(rest.stride[0]) < 1.0 < float(rest.stride[1])
+    zero, _ = body.neutral_pose(2)
+    lift = torch.tensor([[0.1, 0.0, 0.2]] * 2)
+    moved = body.pose(rest, zero, lift) - body.pose(rest, zero, torch.zeros(2, 3))
+    np.testing.assert_allclose(moved[:, :, 0].numpy(), 0.1, atol=1e-5)  # x kept as captured
+    np.testing.assert_allclose(moved[:, :, 2].mean(1).numpy(), 0.2 * rest.stride.numpy(), atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["shirt", "skirt", "backpack", "hood"])
+def test_garment_offsets_are_smooth_and_local(body, kind):
+    plain = Identity("p", {})
+    dressed = Identity("d", {}, garments=(Garment(kind, 0.05),))
+    diff = (body.rest_vertices([dressed]) - body.rest_vertices([plain]))[0].norm(dim=-1)
+    assert 0.02 < float(diff.max()) <= 0.05 + 1e-6
+    assert float((diff > 1e-3).float().mean()) < 0.6  # a garment covers part of the body
+    verts = body.rest_vertices([plain])[0]
+    edges = torch.cat([body.faces_t[:, [0, 1]], body.faces_t[:, [1, 2]], body.faces_t[:, [2, 0]]])
+    jump = (diff[edges[:, 0]] - diff[edges[:, 1]]).abs()
+    length = (verts[edges[:, 0]] - verts[edges[:, 1]]).norm(dim=-1)
+    assert float((jump / length).max()) < 1.2  # no tearing: offset changes < 1.2 mm per mm
+
+
+def test_garment_offsets_follow_the_skinning(body):
+    """Offsets are added before skinning: turning the whole body turns the garment with it."""
+    import roma
+
+    plain = Identity("p", {})
+    dressed = Identity("d", {}, garments=(Garment("backpack", 0.08), Garment("skirt", 0.05)))
+    rot = torch.zeros(1, body.n_bones, 3)
+    rot[0, 0] = torch.tensor([0.0, 0.0, torch.pi / 2])  # root: a quarter turn about z
+    trans = torch.zeros(1, 3)
+    offset_rest = body.rest_vertices([dressed]) - body.rest_vertices([plain])
+    offset_posed = body.pose(body.rest_shape([dressed]), rot, trans) - body.pose(
+        body.rest_shape([plain]), rot, trans
+    )
+    turn = roma.rotvec_to_rotmat(rot[0, 0])
+    expected = offset_rest[0] @ turn.T
+    assert float(offset_rest.norm(dim=-1).max()) > 0.07
+    torch.testing.assert_close(offset_posed[0], expected, atol=1e-4, rtol=0)
+
+
+def test_vertex_normals_point_outward(body):
+    verts = body.rest_vertices([Identity("a", {})])
+    normals = vertex_normals(verts, body.faces_t)[0]
+    centre = verts[0].mean(0)
+    torso = (verts[0, :, 2] > 0.9) & (verts[0, :, 2] < 1.3) & (verts[0, :, 0].abs() < 0.12)
+    outward = ((verts[0] - centre) * normals)[torso].sum(-1)
+    assert float((outward > 0).float().mean()) > 0.9
+
+
+def test_bad_identity_values():
+    with pytest.raises(ValueError, match="outside"):
+        Identity("x", {"weight": 1.5})
+    with pytest.raises(ValueError, match="unknown phenotype"):
+        Identity("x", {"wieght": 0.5})
+    with pytest.raises(ValueError, match="unknown garment"):
+        Garment("cape", 0.1)
+    with pytest.raises(ValueError, match="unknown topology"):
+        BodyModel("smpl")
+
+
+def test_garment_offsets_without_garments_are_zero():
+    verts = torch.rand(10, 3)
+    out = garment_offsets(verts, torch.rand(10, 3), (), torch.tensor(1.7))
+    assert torch.equal(out, torch.zeros_like(verts))
