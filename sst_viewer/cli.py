@@ -65,7 +65,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=_size, default=(1600, 400), help="WIDTHxHEIGHT (1600x400)")
     p.add_argument("--no-follow", action="store_true", help="keep world coordinates "
                    "(default: every body centred in its panel)")
-    p.add_argument("--screenshot-dir", default=".", help="where the i key saves images")
+    p.add_argument("--screenshot-dir", default=".", help="where the g key saves images")
     p.add_argument("--cache-dir", type=Path, help="model-output cache (default ~/.cache/sst)")
     p.add_argument("--batch-size", type=_positive(int), default=8)
     return p

@@ -27,7 +27,7 @@ class ViewerConfig:
         does not leave the view.  Only the display moves; errors and picked coordinates
         are those of the files.
     screenshot_dir : str
-        Where the screenshot key writes ``sst-view_frame_NNNN.png``.
+        Where the screenshot key (g) writes ``sst-view_frame_NNNN.png``.
     """
 
     window_size: tuple = (1600, 400)

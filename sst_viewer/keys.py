@@ -2,7 +2,8 @@
 
 Keys only change the playback state (through :mod:`sst_viewer.state`) or ask the explorer
 for a view action.  None of them is one pyvista or VTK binds already (q, b, v, C, Up,
-Down, plus, minus, e, w, s, r, f, p, 3, j, t), nor VTK's c/a (camera/actor mode), m or u.
+Down, plus, minus, e, w, s, r, f, p, 3, j, t), nor VTK's c/a (camera/actor mode), m, u, or
+i (which switches VTK widgets such as the frame slider on and off).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ BINDINGS = (
     ("bracketright", "]", "faster (fps up)", lambda ex: ex.apply(state.faster)),
     ("bracketleft", "[", "slower (fps down)", lambda ex: ex.apply(state.slower)),
     ("l", "l", "loop on / off", lambda ex: ex.apply(state.toggle_loop)),
-    ("i", "i", "save a screenshot", lambda ex: ex.save_screenshot()),
+    ("g", "g", "grab a screenshot (PNG)", lambda ex: ex.save_screenshot()),
     ("o", "o", "reset the camera", lambda ex: ex.reset_camera()),
     ("h", "h", "show / hide this help", lambda ex: ex.toggle_help()),
 )

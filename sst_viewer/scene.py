@@ -271,7 +271,7 @@ class Explorer:
         self.texts["help"].prop.font_family = "courier"
         self.texts["help"].prop.background_color = "white"
         self.texts["help"].prop.background_opacity = 0.85
-        self.texts["help"].visibility = False
+        self.texts["help"].SetVisibility(False)
 
     def _fit_camera(self) -> tuple:
         """A front view (looking along +Y, Z up) that fits every panel at every frame.
@@ -446,7 +446,7 @@ class Explorer:
 
     def toggle_help(self) -> None:
         """Show or hide the key list."""
-        self.texts["help"].visibility = not self.texts["help"].visibility
+        self.texts["help"].SetVisibility(not self.texts["help"].GetVisibility())
         self.render()
 
     def close(self) -> None:

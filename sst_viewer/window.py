@@ -46,6 +46,7 @@ class Controls:
                 title_height=0.025,
                 color="#404040",
             )
+            self.slider.KeyPressActivationOff()  # VTK's "i" would switch it off
         explorer.add_listener(self.on_state_change)
 
     # -- handlers (called by VTK events, or directly by tests) -----------------------
