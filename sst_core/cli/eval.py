@@ -1,0 +1,64 @@
+"""``sst-eval --corpus DIR --method NAME=CKPT ... [--copy-floor] --out DIR``: the Table-1 report.
+
+Writes ``report.md``, ``report.csv``, ``report.json`` and ``report.png`` into ``--out``;
+existing ones are replaced only with ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from sst_core.cli.common import run
+from sst_core.corpus import SPLITS
+from sst_core.errors import InputError
+from sst_core.evaluate import check_targets, evaluate, parse_method, write_report
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command line."""
+    p = argparse.ArgumentParser(prog="sst-eval", description=__doc__.split("\n")[0])
+    p.add_argument("--corpus", required=True, help="corpus folder (sst-data build)")
+    p.add_argument(
+        "--method",
+        action="append",
+        default=[],
+        metavar="NAME=CHECKPOINT",
+        help="a method to evaluate, e.g. proposed_with_d=runs/d/last.pt (repeatable)",
+    )
+    p.add_argument("--copy-floor", action="store_true", help="add the copy-the-input floor")
+    p.add_argument("--out", required=True, help="folder for report.{md,csv,json,png}")
+    p.add_argument("--splits", nargs="+", default=list(SPLITS), choices=list(SPLITS))
+    p.add_argument("--batch", type=int, default=4, help="triplets per forward pass")
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    p.add_argument("--force", action="store_true", help="overwrite an existing report")
+    return p
+
+
+def _main(argv) -> int:
+    args = parser().parse_args(argv)
+    if args.batch < 1:
+        parser().error("--batch must be at least 1")
+    checkpoints = {}
+    for text in args.method:
+        name, path = parse_method(text)
+        if name in checkpoints:
+            raise InputError(None, f"--method {name!r} given twice")
+        checkpoints[name] = path
+    check_targets(args.out, force=args.force)  # fail before the long part
+    report = evaluate(
+        args.corpus, checkpoints, copy_floor=args.copy_floor, splits=args.splits,
+        batch_size=args.batch, device=args.device,
+    )  # fmt: skip
+    for path in write_report(report, args.out, force=args.force):
+        print(f"wrote {path}")
+    return 0
+
+
+def main(argv=None) -> int:
+    """Entry point of ``sst-eval``."""
+    return run(_main, argv, prog="sst-eval", catch=(KeyError,))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
