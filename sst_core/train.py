@@ -69,6 +69,9 @@ class TrainConfig:
     ckpt_every, keep_every : int
         Steps between writes of ``last.pt``; between kept snapshots ``step_NNNNNN.pt``
         (0: none), which let methods be compared at the same budget.
+    stop_at : int
+        Stop after this step (0: at ``steps``) with the schedule still set by ``steps``,
+        so a shorter run follows a longer run's learning-rate curve.
     identity_frame : float
         Probability that a batch shows the target identity in a random frame instead of
         the neutral pose.
@@ -94,6 +97,7 @@ class TrainConfig:
     val_triplets: int = 16
     ckpt_every: int = 100
     keep_every: int = 0
+    stop_at: int = 0
     log_every: int = 10
     device: str = "cpu"
     amp: bool = True
@@ -262,7 +266,8 @@ class Trainer:
             preds = torch.cat(
                 [
                     self.generator(
-                        t.pose[i : i + 4].to(self.device), t.identity[i : i + 4].to(self.device)
+                        t.pose[i : min(i + 4, k)].to(self.device),
+                        t.identity[i : min(i + 4, k)].to(self.device),
                     ).cpu()
                     for i in range(0, k, 4)
                 ]
@@ -285,13 +290,13 @@ class Trainer:
         torch.distributed.all_gather_object(gathered, state)
         return gathered
 
-    def save(self) -> None:
-        """Write ``last.pt`` atomically (rank 0), with every rank's RNG state."""
+    def save(self, name: str = "last.pt") -> None:
+        """Write ``name`` in the run folder atomically (rank 0), with every rank's RNG state."""
         states = self._rng_states()
         if self.rank != 0:
             return
         save_checkpoint(
-            self.out / "last.pt",
+            self.out / name,
             {
                 "method": self.config.method,
                 "model_config": self.model_config.to_dict(),
@@ -379,7 +384,8 @@ class Trainer:
             disable=not progress or self.rank != 0,
         )
         start = time.perf_counter()
-        while self.step < cfg.steps:
+        last = min(cfg.steps, cfg.stop_at or cfg.steps)
+        while self.step < last:
             terms = self.train_step()
             bar.update(1)
             if self.step % cfg.log_every == 0:
@@ -387,7 +393,7 @@ class Trainer:
                     rec_cm2=f"{terms['rec']:.3g}", lr=f"{learning_rate(cfg, self.step):.2g}"
                 )
                 self.log({"step": self.step, "time_s": time.perf_counter() - start, **terms})
-            if self.step % cfg.val_every == 0 or self.step == cfg.steps:
+            if self.step % cfg.val_every == 0 or self.step == last:
                 if self.rank == 0:
                     self.metrics = {"step": self.step, **self.validate()}
                     self.log(
@@ -397,7 +403,7 @@ class Trainer:
                         }
                     )
                     plot_curves(self.out / "log.jsonl", self.out / "curves.png")
-            if self.step % cfg.ckpt_every == 0 or self.step == cfg.steps:
+            if self.step % cfg.ckpt_every == 0 or self.step == last:
                 self.save()
             if cfg.keep_every and self.step % cfg.keep_every == 0:
                 self.save(f"step_{self.step:06d}.pt")
