@@ -1,0 +1,208 @@
+"""sst-eval: the Table-1 report over every split, in-process and as a subprocess."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from sst_core.checkpoint import read_checkpoint, save_checkpoint
+from sst_core.cli.eval import main
+from sst_core.corpus import SPLITS, Corpus, CorpusConfig, build_corpus
+from sst_core.errors import InputError
+from sst_core.evaluate import REPORT_FILES, evaluate, parse_method, write_report
+from sst_core.metrics import hausdorff_batch, pmd, rmse
+from sst_core.train import TrainConfig, Trainer
+
+
+@pytest.fixture(scope="session")
+def tiny_corpus(tmp_path_factory):
+    # the same folder as test_baselines.py's fixture: built once, resumed after
+    path = tmp_path_factory.getbasetemp() / "tiny_corpus"
+    config = CorpusConfig(topology="notoes_collapse5pc", n_train_identities=6, eval_triplets=8)
+    build_corpus(path, config, progress=False)
+    return path
+
+
+@pytest.fixture(scope="session")
+def checkpoints(tiny_corpus, tmp_path_factory):
+    """Two-step runs of the paper's network (with D) and of NPT, tiny preset."""
+    root = tmp_path_factory.mktemp("runs")
+    paths = {}
+    for name, method, disc in (("proposed_with_d", "sst", True), ("npt", "npt", False)):
+        config = TrainConfig(
+            corpus=str(tiny_corpus), out=str(root / name), preset="tiny", method=method,
+            steps=2, batch=2, vertices=128, warmup=1, dist_vertices=32, val_every=2,
+            val_triplets=4, ckpt_every=2, discriminator=disc,
+        )  # fmt: skip
+        Trainer(config).fit(progress=False)
+        paths[name] = root / name / "last.pt"
+    return paths
+
+
+def _args(corpus, checkpoints, out, *extra):
+    methods = [a for n, p in checkpoints.items() for a in ("--method", f"{n}={p}")]
+    return ["--corpus", str(corpus), *methods, "--copy-floor", "--out", str(out), *extra]
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("sst-eval: error: "), err
+    return err[0]
+
+
+@pytest.fixture(scope="module")
+def report_dir(tiny_corpus, checkpoints, tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    assert main(_args(tiny_corpus, checkpoints, out, "--batch", "3")) == 0
+    return out
+
+
+def test_writes_the_four_files_with_the_json_structure(report_dir, checkpoints, tiny_corpus):
+    assert sorted(p.name for p in report_dir.iterdir()) == sorted(REPORT_FILES)
+    report = json.loads((report_dir / "report.json").read_text())
+    assert set(report["methods"]) == {"proposed_with_d", "npt", "copy_input"}
+    for by_split in report["methods"].values():
+        assert list(by_split) == list(SPLITS)
+        for m in by_split.values():
+            assert m["rmse_m"] > 0 and m["hausdorff_m"] >= m["rmse_m"] and m["pmd_m2"] >= 0
+            assert m["n_triplets"] == 8
+    assert set(report["ms_per_frame"]) == set(report["methods"])
+    assert all(v >= 0 for v in report["ms_per_frame"].values())
+    meta = report["meta"]
+    assert meta["corpus"]["digest"] == Corpus(tiny_corpus).manifest["digest"]
+    assert meta["date"]
+    for name, path in checkpoints.items():
+        c = meta["checkpoints"][name]
+        assert c["step"] == 2 and len(c["sha256"]) == 64 and c["same_corpus"]
+        assert c["method"] == read_checkpoint(path)["method"]
+    ratio = report["ratios_vs_npt"]["val_unseen_identity"]["proposed_with_d"]["rmse"]
+    by = report["methods"]
+    assert ratio == pytest.approx(
+        by["proposed_with_d"]["val_unseen_identity"]["rmse_m"]
+        / by["npt"]["val_unseen_identity"]["rmse_m"]
+    )
+
+
+def test_markdown_csv_and_png(report_dir):
+    md = (report_dir / "report.md").read_text()
+    assert "| method | train HDFF | train RMSE |" in md
+    assert all(f"| {name} |" in md for name in ("proposed_with_d", "npt", "copy_input"))
+    assert "Ratios to NPT on val_unseen_identity" in md
+    rows = list(csv.DictReader((report_dir / "report.csv").open()))
+    assert len(rows) == 3 * len(SPLITS)
+    report = json.loads((report_dir / "report.json").read_text())
+    row = next(r for r in rows if r["method"] == "npt" and r["split"] == "detail")
+    assert float(row["rmse_m"]) == pytest.approx(report["methods"]["npt"]["detail"]["rmse_m"])
+    assert (report_dir / "report.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_copy_floor_equals_the_metrics_of_the_pose(tiny_corpus):
+    report = evaluate(tiny_corpus, {}, copy_floor=True, progress=False)
+    corpus = Corpus(tiny_corpus)
+    for split in SPLITS:
+        t = corpus.eval_triplets(split)
+        got = report.methods["copy_input"][split]
+        assert got["rmse_m"] == pytest.approx(float(np.mean(rmse(t.pose, t.gt))))
+        assert got["hausdorff_m"] == pytest.approx(float(np.mean(hausdorff_batch(t.pose, t.gt))))
+        assert got["pmd_m2"] == pytest.approx(np.mean([pmd(p, g) for p, g in zip(t.pose, t.gt)]))
+
+
+def test_no_overwrite_without_force(report_dir, tiny_corpus, capsys):
+    before = {p.name: p.read_bytes() for p in report_dir.iterdir()}
+    assert main(["--corpus", str(tiny_corpus), "--copy-floor", "--out", str(report_dir)]) == 2
+    assert "exists; pass --force" in _one_error_line(capsys)
+    assert {p.name: p.read_bytes() for p in report_dir.iterdir()} == before
+
+
+def test_force_overwrites(tiny_corpus, tmp_path):
+    args = ["--corpus", str(tiny_corpus), "--copy-floor", "--out", str(tmp_path)]
+    args += ["--splits", "train"]
+    assert main(args) == 0
+    assert main([*args, "--force"]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert list(report["methods"]["copy_input"]) == ["train"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(REPORT_FILES)
+
+
+@pytest.mark.parametrize(
+    "method, message",
+    [
+        ("npt=/no/such/file.pt", "no such checkpoint file"),
+        ("npt", "expected NAME=CHECKPOINT"),
+        ("=x.pt", "expected NAME=CHECKPOINT"),
+    ],
+)
+def test_bad_method_is_one_line_and_writes_nothing(tiny_corpus, tmp_path, capsys, method, message):
+    out = tmp_path / "out"
+    assert main(["--corpus", str(tiny_corpus), "--method", method, "--out", str(out)]) == 2
+    assert message in _one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_nothing_to_evaluate_and_bad_corpus(tiny_corpus, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["--corpus", str(tiny_corpus), "--out", str(out)]) == 2
+    assert "nothing to evaluate" in _one_error_line(capsys)
+    assert main(["--corpus", str(tmp_path / "none"), "--copy-floor", "--out", str(out)]) == 2
+    assert "no corpus here" in _one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_duplicate_or_reserved_names(tiny_corpus, checkpoints, tmp_path, capsys):
+    out = tmp_path / "out"
+    npt = f"npt={checkpoints['npt']}"
+    args = ["--corpus", str(tiny_corpus), "--method", npt, "--method", npt, "--out", str(out)]
+    assert main(args) == 2
+    assert "given twice" in _one_error_line(capsys)
+    args = ["--corpus", str(tiny_corpus), "--method", f"copy_input={checkpoints['npt']}"]
+    assert main([*args, "--copy-floor", "--out", str(out)]) == 2
+    assert "taken by --copy-floor" in _one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_checkpoint_of_another_topology_is_refused(tiny_corpus, checkpoints, tmp_path, capsys):
+    data = read_checkpoint(checkpoints["npt"])
+    data["n_vertices"] = 12272
+    wrong = save_checkpoint(tmp_path / "wrong.pt", data)
+    out = tmp_path / "out"
+    args = ["--corpus", str(tiny_corpus), "--method", f"npt={wrong}", "--out", str(out)]
+    assert main(args) == 2
+    assert "12,272 vertices" in _one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_parse_method():
+    name, path = parse_method("proposed_with_d=runs/d/last.pt")
+    assert name == "proposed_with_d" and path.name == "last.pt"
+    with pytest.raises(InputError):
+        parse_method("no-equals-sign")
+
+
+def test_write_report_refuses_existing_files(tiny_corpus, tmp_path):
+    report = evaluate(tiny_corpus, {}, copy_floor=True, splits=["train"], progress=False)
+    write_report(report, tmp_path)
+    with pytest.raises(InputError, match="exists"):
+        write_report(report, tmp_path)
+
+
+def test_console_script_as_a_subprocess(tmp_path):
+    out = tmp_path / "out"
+    args = ["--corpus", str(tmp_path), "--method", "npt=/no/such.pt", "--out", str(out)]
+    proc = subprocess.run(
+        [sys.executable, "-m", "sst_core.cli.eval", *args], capture_output=True, text=True
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "sst-eval: error:" in proc.stderr
+    assert not out.exists()
+
+
+def test_timing_is_per_frame(tiny_corpus, checkpoints):
+    report = evaluate(tiny_corpus, {"npt": checkpoints["npt"]}, copy_floor=True,
+                      splits=["train"], batch_size=8, progress=False)  # fmt: skip
+    assert report.ms_per_frame["npt"] > report.ms_per_frame["copy_input"]
+    assert report.meta["timing"]["batch_size"] == 8
+    assert report.meta["timing"]["torch_threads"] == torch.get_num_threads()
