@@ -15,7 +15,7 @@ from sst_core.errors import InputError
 from sst_viewer import backend, export, window
 from sst_viewer import state as playback
 from sst_viewer.config import ViewerConfig
-from sst_viewer.loader import load_viewer_data, model_transfer_fn
+from sst_viewer.loader import ViewerData, load_inputs, model_transfer_fn, run_transfer
 from sst_viewer.scene import Explorer
 
 DEMO_OUT = Path("sst-view-demo")
@@ -51,13 +51,23 @@ class Outputs:
     frame: int | None = None
     force: bool = False
 
-    def check(self) -> None:
-        """Refuse bad suffixes and existing files (without ``force``) before any work."""
+    def check(self, n_frames: int | None = None) -> None:
+        """Refuse bad suffixes, existing files (without ``force``) and frames out of range.
+
+        Called before any work, and again with ``n_frames`` once the inputs are read but
+        before the model runs.
+        """
         if self.figure is not None:
             export.check_target(self.figure, self.force, (".png",))
         for path in (self.turntable, self.video):
             if path is not None:
                 export.check_target(path, self.force)
+        if n_frames is None:
+            return
+        if self.frames is not None:
+            export.parse_frames(self.frames, n_frames)
+        if self.frame is not None and not 0 <= self.frame < n_frames:
+            raise InputError(None, f"--frame {self.frame} outside the sequence's 0..{n_frames - 1}")
 
     @property
     def any(self) -> bool:
@@ -76,9 +86,8 @@ def load_model(checkpoint=None):
 def write_outputs(explorer: Explorer, outputs: Outputs) -> list:
     """Write every file of ``outputs`` from one off-screen explorer; returns what was written."""
     n = explorer.state.n_frames
+    outputs.check(n)
     frame = n // 2 if outputs.frame is None else outputs.frame
-    if not 0 <= frame < n:
-        raise InputError(None, f"--frame {frame} outside the sequence's 0..{n - 1}")
     explorer.apply(lambda s: playback.seek(s, frame))
     written = []
     if outputs.figure is not None:
@@ -135,17 +144,15 @@ def open_viewer(
     outputs.check()
     if not outputs.any:
         backend.prepare(off_screen=False)
+    from sst_core.transfer import check_topology
+
+    inputs = load_inputs(identity, seq_dir, gt_dir)
+    outputs.check(len(inputs.poses))
     model = load_model(checkpoint)
-    data = load_viewer_data(
-        identity,
-        seq_dir,
-        gt_dir,
-        transfer_fn=model_transfer_fn(model, batch_size),
-        fingerprint=model.fingerprint,
-        expect_vertices=getattr(model, "n_vertices", None),
-        cache_dir=cache_dir,
-    )
-    return show_or_write(data, config, outputs)
+    check_topology(model, inputs.identity.shape[0], identity)
+    transfer_fn = model_transfer_fn(model, batch_size)
+    output = run_transfer(inputs, transfer_fn, model.fingerprint, cache_dir)
+    return show_or_write(ViewerData.from_inputs(inputs, output), config, outputs)
 
 
 def show_or_write(data, config: ViewerConfig, outputs: Outputs) -> list:

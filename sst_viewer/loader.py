@@ -55,6 +55,18 @@ class ViewerData:
     faces: np.ndarray  # (F, 3)
     frame_names: tuple
 
+    @staticmethod
+    def from_inputs(inputs: "Inputs", output: np.ndarray) -> "ViewerData":
+        """Checked inputs and the model's output for them (:func:`run_transfer`)."""
+        return ViewerData(
+            identity=inputs.identity,
+            poses=inputs.poses,
+            output=output,
+            gt=inputs.gt,
+            faces=inputs.faces,
+            frame_names=inputs.frame_names,
+        )
+
     @property
     def n_frames(self) -> int:
         """Number of frames ``T``."""
@@ -201,27 +213,3 @@ def model_transfer_fn(model, batch_size: int = 8) -> TransferFn:
         return transfer(model, identity, poses, batch_size=batch_size, progress=progress)
 
     return run
-
-
-def load_viewer_data(
-    identity_path,
-    seq_dir,
-    gt_dir=None,
-    *,
-    transfer_fn: TransferFn,
-    fingerprint: str,
-    expect_vertices: int | None = None,
-    cache_dir=None,
-    progress: bool = True,
-) -> ViewerData:
-    """:func:`load_inputs` then :func:`run_transfer`, as one :class:`ViewerData`."""
-    inputs = load_inputs(identity_path, seq_dir, gt_dir, expect_vertices=expect_vertices)
-    output = run_transfer(inputs, transfer_fn, fingerprint, cache_dir, progress)
-    return ViewerData(
-        identity=inputs.identity,
-        poses=inputs.poses,
-        output=output,
-        gt=inputs.gt,
-        faces=inputs.faces,
-        frame_names=inputs.frame_names,
-    )

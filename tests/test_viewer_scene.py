@@ -15,7 +15,7 @@ from sst_core.io import write_mesh
 from sst_core.metrics import per_vertex_error
 from sst_viewer import export, state
 from sst_viewer.config import ViewerConfig
-from sst_viewer.loader import ViewerData, load_inputs, load_viewer_data, run_transfer
+from sst_viewer.loader import ViewerData, load_inputs, run_transfer
 from sst_viewer.scene import HEATMAP, Explorer
 from sst_viewer.window import Controls
 
@@ -39,10 +39,7 @@ def sample(tmp_path_factory):
 @pytest.fixture(scope="module")
 def data(sample):
     inputs = load_inputs(sample.identity, sample.seq, sample.gt)
-    return ViewerData(
-        inputs.identity, inputs.poses, stand_in_output(inputs.gt), inputs.gt, inputs.faces,
-        inputs.frame_names,
-    )
+    return ViewerData.from_inputs(inputs, stand_in_output(inputs.gt))
 
 
 @pytest.fixture
@@ -212,14 +209,13 @@ def test_cache_skips_the_model_and_follows_inputs_and_fingerprint(sample, tmp_pa
         progress(len(poses))
         return load_inputs(sample.identity, sample.seq, sample.gt).gt
 
-    kwargs = dict(transfer_fn=gt_as_output, cache_dir=tmp_path, progress=False)
-    first = load_viewer_data(sample.identity, sample.seq, sample.gt, fingerprint="a", **kwargs)
-    again = load_viewer_data(sample.identity, sample.seq, sample.gt, fingerprint="a", **kwargs)
-    assert calls == [8]
-    np.testing.assert_array_equal(first.output, again.output)
-    load_viewer_data(sample.identity, sample.seq, fingerprint="b", **kwargs)
-    assert calls == [8, 8]
     inputs = load_inputs(sample.identity, sample.seq)
+    first = run_transfer(inputs, gt_as_output, "a", tmp_path, progress=False)
+    again = run_transfer(inputs, gt_as_output, "a", tmp_path, progress=False)
+    assert calls == [8]
+    np.testing.assert_array_equal(first, again)
+    run_transfer(inputs, gt_as_output, "b", tmp_path, progress=False)
+    assert calls == [8, 8]
     moved = dataclasses.replace(inputs, identity=inputs.identity + 0.001)
     run_transfer(moved, gt_as_output, "a", tmp_path, progress=False)
     assert calls == [8, 8, 8]

@@ -1,0 +1,140 @@
+"""``sst-view`` in-process and as a subprocess: bad input is one line and exit status 2.
+
+The model is a real, untrained, tiny checkpoint written here (``tiny_checkpoint``); the
+viewer only needs *a* model to run the pipeline end to end.
+"""
+
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from sst_core.checkpoint import save_checkpoint
+from sst_core.demo import export_example
+from sst_core.model import Generator, ModelConfig
+from sst_viewer.cli import main
+
+SIZE = ["--size", "384x128"]
+
+
+def _checkpoint(path, n_vertices):
+    torch.manual_seed(0)
+    config = ModelConfig(encoder=(8, 16, 32), decoder=(32, 16, 8), output_scale=0.05)
+    save_checkpoint(path, dict(
+        method="sst", model_config=config.to_dict(), train_config={},
+        topology="notoes_collapse5pc", n_vertices=n_vertices, step=0, corpus={}, metrics={},
+        generator=Generator(config).state_dict(),
+    ))
+    return path
+
+
+@pytest.fixture(scope="module")
+def sample(tmp_path_factory):
+    return export_example(
+        tmp_path_factory.mktemp("cli") / "walk", "train_03", "walk", "val_heavy",
+        topology="notoes_collapse5pc", frames=6,
+    )
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    return _checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", 615)
+
+
+@pytest.fixture
+def base(sample, tiny_checkpoint, tmp_path):
+    return [str(sample.identity), str(sample.seq), "--checkpoint", str(tiny_checkpoint),
+            "--cache-dir", str(tmp_path / "cache"), *SIZE]
+
+
+def _error(capsys, argv):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("sst-view: error: "), err
+    return err[0]
+
+
+def test_missing_identity(capsys, base, tmp_path):
+    argv = [str(tmp_path / "nope.ply"), *base[1:], "--offscreen", "--out", str(tmp_path / "f.png")]
+    assert "nope.ply" in _error(capsys, argv)
+
+
+def test_missing_sequence_folder(capsys, base, tmp_path):
+    argv = [base[0], str(tmp_path / "noseq"), *base[2:], "--offscreen", "--out",
+            str(tmp_path / "f.png")]
+    assert "noseq" in _error(capsys, argv)
+
+
+def test_ground_truth_frame_count_mismatch(capsys, base, sample, tmp_path):
+    short = tmp_path / "gt3"
+    short.mkdir()
+    for p in sorted(sample.gt.iterdir())[:3]:
+        (short / p.name).write_bytes(p.read_bytes())
+    argv = [*base, "--gt", str(short), "--offscreen", "--out", str(tmp_path / "f.png")]
+    assert "has 3 frames" in _error(capsys, argv)
+
+
+def test_vertex_count_other_than_the_model(capsys, base, tmp_path):
+    other = _checkpoint(tmp_path / "big.pt", 1229)
+    argv = [*base, "--checkpoint", str(other), "--offscreen", "--out", str(tmp_path / "f.png")]
+    assert "1,229" in _error(capsys, argv) or "1229" in _error(capsys, argv)
+
+
+def test_bad_checkpoint(capsys, base, tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    argv = [*base, "--checkpoint", str(bad), "--offscreen", "--out", str(tmp_path / "f.png")]
+    assert "bad.pt" in _error(capsys, argv)
+
+
+def test_existing_output_needs_force(capsys, base, tmp_path):
+    out = tmp_path / "f.png"
+    out.write_bytes(b"keep")
+    assert "--force" in _error(capsys, [*base, "--offscreen", "--out", str(out)])
+    assert out.read_bytes() == b"keep"
+    assert not (tmp_path / "cache").exists()  # refused before the model ran
+
+
+def test_bad_frames_and_suffix(capsys, base, tmp_path):
+    out = str(tmp_path / "f.png")
+    assert "--frames" in _error(capsys, [*base, "--offscreen", "--out", out, "--frames", "0,99"])
+    assert "unsupported" in _error(capsys, [*base, "--offscreen", "--video", out])
+
+
+def test_no_display_for_a_window(capsys, base, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert "--offscreen" in _error(capsys, base)
+
+
+@pytest.mark.parametrize("extra", [["--offscreen"], [], ["--demo", "x.ply"], ["--clim", "0"]])
+def test_usage_errors_exit_2(sample, extra):
+    argv = extra if extra[:1] in (["--demo"], []) else [str(sample.identity), str(sample.seq),
+                                                         *extra]
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+
+
+def test_offscreen_figure_and_video_then_cache(base, tmp_path, sample):
+    fig, video = tmp_path / "fig.png", tmp_path / "play.gif"
+    argv = [*base, "--gt", str(sample.gt), "--offscreen", "--out", str(fig), "--frames", "0,5",
+            "--video", str(video)]
+    assert main(argv) == 0
+    assert fig.stat().st_size > 0 and video.stat().st_size > 0
+    assert main([*argv, "--force"]) == 0
+    assert len(list((tmp_path / "cache").glob("transfer-*.npy"))) == 1
+
+
+def test_subprocess_bad_input(tmp_path):
+    code = "import sys; from sst_viewer.cli import main; sys.exit(main())"
+    run = subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "missing.ply"), str(tmp_path), "--offscreen",
+         "--out", str(tmp_path / "f.png")],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert run.returncode == 2
+    lines = [ln for ln in run.stderr.splitlines() if ln.startswith("sst-view")]
+    assert lines and lines[-1].startswith("sst-view: error: ") and "missing.ply" in lines[-1]
+    assert "Traceback" not in run.stderr
