@@ -1,0 +1,122 @@
+"""The desktop window under a virtual X server, driven by real key presses.
+
+The test starts its own ``Xvfb`` (on a free display, found with ``-displayfd``), opens
+``sst-view`` on it, sends keys with ``xdotool`` and reads the screenshots the window saves
+with its ``g`` key.  Skipped, saying why, only where ``Xvfb`` or ``xdotool`` is missing
+(Debian: ``apt-get install xvfb xdotool``).
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from sst_core.checkpoint import save_checkpoint
+from sst_core.demo import export_example
+from sst_core.model import Generator, ModelConfig
+
+pytestmark = [pytest.mark.desktop, pytest.mark.slow]
+WIDTH, HEIGHT = 640, 192
+
+
+def _need(binary):
+    if shutil.which(binary) is None:
+        pytest.skip(f"{binary} is not installed (apt-get install xvfb xdotool)")
+
+
+@pytest.fixture
+def xvfb():
+    _need("Xvfb")
+    _need("xdotool")
+    read, write = os.pipe()
+    server = subprocess.Popen(
+        ["Xvfb", "-displayfd", str(write), "-screen", "0", "800x300x24", "-nolisten", "tcp"],
+        pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    os.close(write)
+    with os.fdopen(read) as f:
+        display = f":{f.readline().strip()}"
+    yield display
+    server.terminate()
+    server.wait(timeout=10)
+
+
+def _xdotool(display, *args):
+    return subprocess.run(
+        ["xdotool", *args], env=dict(os.environ, DISPLAY=display), capture_output=True,
+        text=True, timeout=30,
+    )
+
+
+def _wait_for(predicate, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        result = predicate()
+        if result:
+            return result
+        time.sleep(0.2)
+    pytest.fail(f"timed out after {timeout} s waiting for {what}")
+
+
+def test_window_keys_and_screenshots(xvfb, tmp_path):
+    sample = export_example(tmp_path / "walk", "train_03", "walk", "val_heavy",
+                            topology="notoes_collapse5pc", frames=6)
+    config = ModelConfig(encoder=(8, 16, 32), decoder=(32, 16, 8), output_scale=0.05)
+    checkpoint = save_checkpoint(tmp_path / "tiny.pt", dict(
+        method="sst", model_config=config.to_dict(), train_config={},
+        topology="notoes_collapse5pc", n_vertices=615, step=0, corpus={}, metrics={},
+        generator=Generator(config).state_dict(),
+    ))
+    shots = tmp_path / "shots"
+    env = dict(os.environ, DISPLAY=xvfb)
+    env.pop("VTK_DEFAULT_OPENGL_WINDOW", None)  # the real X window, not EGL
+    code = "import sys; from sst_viewer.cli import main; sys.exit(main())"
+    viewer = subprocess.Popen(
+        [sys.executable, "-c", code, str(sample.identity), str(sample.seq), "--gt",
+         str(sample.gt), "--checkpoint", str(checkpoint), "--cache-dir", str(tmp_path / "c"),
+         "--size", f"{WIDTH}x{HEIGHT}", "--screenshot-dir", str(shots)],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        def window():
+            assert viewer.poll() is None, viewer.stdout.read()
+            found = _xdotool(xvfb, "search", "--name", "sst-view").stdout.split()
+            return found[0] if found else None
+
+        wid = _wait_for(window, 120, "the sst-view window")
+        _xdotool(xvfb, "windowfocus", "--sync", wid)
+
+        def press_and_grab(*keys, expect):
+            _xdotool(xvfb, "key", "--delay", "60", *keys, "g")
+            path = shots / expect
+            _wait_for(path.exists, 30, path.name)
+            time.sleep(0.3)  # let the PNG be complete
+            return iio.imread(path)
+
+        frame2 = press_and_grab("Right", "Right", expect="sst-view_frame_0002.png")
+        frame5 = press_and_grab("End", expect="sst-view_frame_0005.png")
+        helped = press_and_grab("h", expect="sst-view_frame_0005_1.png")
+        assert frame2.shape == (HEIGHT, WIDTH, 3)
+        assert np.abs(frame2.astype(int) - frame5).mean() > 0.2  # the bodies moved
+        assert np.abs(helped.astype(int) - frame5).mean() > 0.2  # the help overlay shows
+        back = press_and_grab("h", "Home", expect="sst-view_frame_0000.png")
+        assert back.shape == frame2.shape
+
+        # playback: space starts the timer, which moves the frame on by itself
+        before = set(shots.iterdir())
+        _xdotool(xvfb, "key", "space")
+        time.sleep(1.0)
+        _xdotool(xvfb, "key", "space", "g")
+        _wait_for(lambda: set(shots.iterdir()) - before, 30, "a screenshot after playing")
+
+        _xdotool(xvfb, "key", "q")
+        assert viewer.wait(timeout=60) == 0
+    finally:
+        if viewer.poll() is None:
+            viewer.kill()
+            viewer.wait()
