@@ -19,7 +19,7 @@ import imageio.v3 as iio
 import numpy as np
 
 CELL = (160, 220)  # width, height in pixels
-LABEL_WIDTH = 150
+LABEL_WIDTH = 120
 
 
 def _pyvista():
@@ -67,9 +67,9 @@ def render_rows(rows, faces: np.ndarray, path, cell=CELL) -> np.ndarray:
             plotter.add_mesh(pv.PolyData(shifted, tri), color="#d9b38c", smooth_shading=True)
             plotter.add_mesh(pv.Disc(inner=0.0, outer=0.55, c_res=32), color="#b0b8c0")
             plotter.camera.focal_point = (0.0, 0.0, 0.85)
-            plotter.camera.position = (-2.4, -5.2, 1.6)
+            plotter.camera.position = (-3.3, -4.4, 1.5)
             plotter.camera.up = (0.0, 0.0, 1.0)
-            plotter.camera.view_angle = 26.0
+            plotter.camera.view_angle = 21.0
         image = plotter.screenshot(return_img=True)[..., :3]
         plotter.close()
         strip = np.full((height, LABEL_WIDTH, 3), 255, np.uint8)
@@ -116,7 +116,7 @@ def render_contact_sheet(path, topology: str = "notoes_collapse10pc", frames_per
         motion = get_motion(name)
         idx = np.linspace(0, motion.n_frames - 1, frames_per_motion).round().astype(int)
         verts = body.pose(
-            rest, torch.from_numpy(motion.rotvecs[idx]), torch.from_numpy(motion.translation[idx])
+            rest, torch.tensor(motion.rotvecs[idx]), torch.tensor(motion.translation[idx])
         ).numpy()  # (K, V, 3)
         rows.append((f"{name}\n({motion.split})", verts))
     return render_rows(rows, body.faces, path)

@@ -7,6 +7,7 @@ keys are ``(frame, pose)``.  Each clip starts and ends in a relaxed stance, or l
 from __future__ import annotations
 
 import dataclasses
+import math
 
 STAND = {}  # relaxed: arms by the sides, elbows slightly bent (rig defaults)
 
@@ -30,12 +31,16 @@ class Clip:
         Loop length in frames; ``n_frames`` is a whole number of periods.
     plant : tuple
         ``((frame, "L" | "R" | None), ...)``: from that frame on, the foot that stays
-        put on the floor (``None``: the root does not travel on its own).
+        put on the floor (``None``: no foot is planted and the root keeps the horizontal
+        velocity it had, zero from the start).
     flights : tuple
         ``((take_off, landing), ...)`` frames of ballistic flight (within one period
         for a loop).
     travel : tuple
         ``((frame, (x, y)), ...)``: extra keyed horizontal root motion, metres.
+    contacts : tuple
+        ``((first, last, hand, target), ...)``: over frames ``first..last`` the hand
+        (``"L"`` or ``"R"``) touches a body region (see ``library.REGIONS``).
     source : str or None
         A shipped anny animation to load instead of keys.
     """
@@ -48,6 +53,7 @@ class Clip:
     plant: tuple = ((0, "L"),)
     flights: tuple = ()
     travel: tuple = ()
+    contacts: tuple = ()
     source: str | None = None
 
 
@@ -97,25 +103,20 @@ WALK_PERIOD = 34  # frames per stride (two steps), 1.13 s
 WALK_PLANT = ((0, "L"), (17, "R"))
 
 RUN_LEGS = [
-    (40, 20, 0), (25, 40, 10), (5, 25, 5), (-15, 20, -20),
-    (-5, 75, -15), (30, 110, 0), (55, 90, 5), (50, 40, 5),
+    (40, 20, 0), (25, 40, 10), (5, 30, 5), (-15, 35, -20),
+    (-5, 70, -15), (30, 105, 0), (55, 85, 5), (50, 40, 5),
 ]
 RUN_ARMS = [(-30, 85), (-20, 90), (0, 90), (25, 90), (40, 85), (25, 85), (0, 85), (-20, 85)]
-RUN_PERIOD = 22  # 0.73 s per stride
-RUN_PLANT = ((0, "L"), (8, None), (11, "R"), (19, None))
+RUN_PERIOD = 24  # 0.8 s per stride
+RUN_PLANT = ((0, "L"), (9, None), (12, "R"), (21, None))
 
 
 def _walk_extra(k):
-    phase = k / 8.0
-    import math
-
-    turn = 4.0 * math.cos(2 * math.pi * phase)
+    turn = 4.0 * math.cos(2 * math.pi * k / 8.0)
     return {"root": {"yaw": -turn, "pitch": 3.0}, "spine": {"twist": 1.5 * turn}}
 
 
 def _run_extra(k):
-    import math
-
     turn = 8.0 * math.cos(2 * math.pi * k / 8.0)
     return {"root": {"yaw": -turn, "pitch": 10.0}, "spine": {"twist": 1.5 * turn, "flex": 3.0}}
 
@@ -135,15 +136,250 @@ def _squat(depth):
     }
 
 
-def _wave(side, twist):
+
+def _merge(*poses):
+    """Union of poses; later ones win per joint."""
+    out = {}
+    for p in poses:
+        out.update(p)
+    return out
+
+
+def _side(pose, side):
+    """Give every sided joint of a left-side pose the side ``side``."""
+    sided = ("hip", "knee", "ankle", "clavicle", "shoulder", "elbow", "wrist")
+    return {f"{k}.{side}" if k in sided else k: v for k, v in pose.items()}
+
+
+def _loop_keys(poses, start, period, cycles):
+    """``((frame, pose), ...)`` repeating ``poses`` evenly ``cycles`` times from ``start``."""
+    step = period / len(poses)
+    return tuple(
+        (start + c * period + k * step, p) for c in range(cycles) for k, p in enumerate(poses)
+    )
+
+
+SOFT_KNEES = {"hip": {"flex": 8.0}, "knee": {"flex": 15.0}, "ankle": {"dorsi": 7.0}}
+GUARD = _merge(SOFT_KNEES, {
+    "shoulder": {"flex": 45.0, "abd": 15.0, "hadd": 25.0, "ext": -20.0},
+    "elbow": {"flex": 125.0},
+    "neck": {"flex": 8.0},
+})
+ARMS_T = {"shoulder": {"abd": 85.0}, "elbow": {"flex": 10.0}}
+
+
+def _arm_circle(k):
+    a = 2 * math.pi * k / 4
+    return {"shoulder": {"abd": 85.0 + 15.0 * math.sin(a), "flex": 15.0 * math.cos(a)},
+            "elbow": {"flex": 8.0}}
+
+
+def _lunge(depth):
     return {
-        f"shoulder.{side}": {"abd": 110.0, "ext": twist},
-        f"elbow.{side}": {"flex": 95.0},
-        "neck": {"lat": 5.0 if side == "L" else -5.0},
+        "hip.L": {"flex": 0.95 * depth}, "knee.L": {"flex": depth},
+        "ankle.L": {"dorsi": 0.1 * depth},
+        "hip.R": {"flex": -0.25 * depth}, "knee.R": {"flex": 0.9 * depth},
+        "ankle.R": {"dorsi": -0.3 * depth},
+        "shoulder": {"abd": 10.0, "flex": 10.0},
     }
 
 
+def _side_step(out_l, out_r, lift_l=0.0, lift_r=0.0):
+    return {
+        "hip.L": {"abd": out_l, "flex": lift_l}, "knee.L": {"flex": 2 * lift_l},
+        "hip.R": {"abd": out_r, "flex": lift_r}, "knee.R": {"flex": 2 * lift_r},
+        "ankle.L": {"inv": out_l}, "ankle.R": {"inv": out_r},
+        "shoulder": {"abd": 12.0},
+    }
+
+
+def _kick(hip, knee, ankle):
+    return _merge(GUARD, {
+        "hip.L": {"flex": 5.0}, "knee.L": {"flex": 12.0}, "ankle.L": {"dorsi": 5.0},
+        "hip.R": {"flex": hip}, "knee.R": {"flex": knee}, "ankle.R": {"dorsi": ankle},
+        "root": {"pitch": -0.15 * hip},
+    })
+
+
+def _punch(side, twist, reach=1.0):
+    other = "R" if side == "L" else "L"
+    return _merge(GUARD, {
+        f"shoulder.{side}": {"flex": 60.0 + 25.0 * reach, "abd": 12.0, "hadd": 20.0, "ext": -20.0},
+        f"elbow.{side}": {"flex": 125.0 - 115.0 * reach},
+        f"clavicle.{side}": {"protract": 15.0 * reach},
+        f"shoulder.{other}": GUARD["shoulder"],
+        "spine": {"twist": twist},
+    })
+
+
+def _reach_up(up):
+    return {
+        "shoulder": {"flex": 170.0 * up, "abd": 10.0},
+        "elbow": {"flex": 15.0 * (1 - up)},
+        "clavicle": {"elev": 15.0 * up},
+        "spine": {"flex": -8.0 * up},
+        "neck": {"flex": -15.0 * up},
+        "ankle": {"dorsi": -25.0 * up},
+    }
+
+
+def _bend(depth):
+    return {
+        "root": {"pitch": depth},
+        "hip": {"flex": depth},
+        "knee": {"flex": 5.0},
+        "spine": {"flex": 0.35 * depth},
+        "neck": {"flex": -0.1 * depth},
+        "shoulder": {"flex": 1.1 * depth, "abd": 6.0},
+        "elbow": {"flex": 10.0},
+    }
+
+
+def _twist(angle):
+    return _merge(SOFT_KNEES, {
+        "shoulder": {"abd": 75.0},
+        "elbow": {"flex": 60.0},
+        "spine": {"twist": angle},
+        "neck": {"twist": 0.3 * angle},
+        "root": {"yaw": 0.15 * angle},
+    })
+
+
+def _step_turn(yaw, lift=None):
+    lifted = {} if lift is None else {
+        f"hip.{lift}": {"flex": 30.0}, f"knee.{lift}": {"flex": 50.0},
+        f"ankle.{lift}": {"dorsi": -10.0},
+    }
+    return _merge(SOFT_KNEES, {"root": {"yaw": yaw}, "shoulder": {"abd": 10.0}}, lifted)
+
+
+def _jump_pose(kind):
+    if kind == "crouch":
+        arms_back = {"shoulder": {"flex": -45.0, "abd": 8.0}, "elbow": {"flex": 15.0}}
+        return _merge(_squat(55), arms_back)
+    if kind == "push":
+        return {"ankle": {"dorsi": -35.0}, "shoulder": {"flex": 130.0, "abd": 10.0},
+                "spine": {"flex": -5.0}}
+    if kind == "air":
+        return {"hip": {"flex": 35.0}, "knee": {"flex": 55.0}, "ankle": {"dorsi": -20.0},
+                "shoulder": {"flex": 110.0, "abd": 15.0}, "elbow": {"flex": 20.0}}
+    return {"ankle": {"dorsi": -25.0}, "knee": {"flex": 10.0}, "shoulder": {"flex": 60.0}}
+
+
+def _jack(spread, arms, knees=10.0, toes=0.0):
+    return {
+        "hip": {"abd": spread, "flex": 0.6 * knees},
+        "knee": {"flex": knees},
+        "ankle": {"dorsi": 0.5 * knees + toes, "inv": -0.5 * spread},
+        "shoulder": {"abd": arms},
+        "elbow": {"flex": 10.0},
+    }
+
+
+def _throw(phase):
+    if phase == "wind":
+        return {
+            "shoulder.R": {"abd": 95.0, "ext": 80.0, "flex": -10.0}, "elbow.R": {"flex": 95.0},
+            "shoulder.L": {"flex": 80.0, "hadd": 15.0}, "elbow.L": {"flex": 20.0},
+            "spine": {"twist": -35.0, "flex": -8.0, "lat": 8.0},
+            "hip.L": {"flex": 25.0}, "knee.L": {"flex": 20.0}, "hip.R": {"flex": -10.0},
+            "knee.R": {"flex": 15.0}, "ankle.L": {"dorsi": 5.0},
+        }
+    if phase == "release":
+        return {
+            "shoulder.R": {"flex": 130.0, "abd": 40.0, "ext": 20.0}, "elbow.R": {"flex": 20.0},
+            "shoulder.L": {"flex": 20.0, "abd": 20.0}, "elbow.L": {"flex": 60.0},
+            "spine": {"twist": 25.0, "flex": 10.0},
+            "hip.L": {"flex": 25.0}, "knee.L": {"flex": 25.0}, "ankle.L": {"dorsi": 10.0},
+            "hip.R": {"flex": -10.0}, "knee.R": {"flex": 20.0}, "ankle.R": {"dorsi": -15.0},
+        }
+    return {
+        "shoulder.R": {"flex": 55.0, "hadd": 55.0, "abd": 10.0}, "elbow.R": {"flex": 30.0},
+        "shoulder.L": {"abd": 25.0, "flex": -15.0}, "elbow.L": {"flex": 70.0},
+        "spine": {"twist": 35.0, "flex": 25.0},
+        "hip.L": {"flex": 35.0}, "knee.L": {"flex": 35.0}, "ankle.L": {"dorsi": 15.0},
+        "hip.R": {"flex": -5.0}, "knee.R": {"flex": 25.0}, "ankle.R": {"dorsi": -25.0},
+    }
+
+
+def _dance(side):
+    up = side
+    down = "R" if side == "L" else "L"
+    sign = 1.0 if side == "L" else -1.0
+    return {
+        f"hip.{down}": {"flex": 25.0, "abd": 5.0}, f"knee.{down}": {"flex": 40.0},
+        f"ankle.{down}": {"dorsi": -15.0},
+        f"hip.{up}": {"flex": 5.0, "abd": 8.0}, f"knee.{up}": {"flex": 10.0},
+        f"shoulder.{up}": {"flex": 150.0, "abd": 25.0}, f"elbow.{up}": {"flex": 40.0},
+        f"shoulder.{down}": {"flex": 30.0, "abd": 25.0}, f"elbow.{down}": {"flex": 100.0},
+        "spine": {"lat": 10.0 * sign, "twist": 10.0 * sign},
+        "root": {"roll": -5.0 * sign},
+        "neck": {"lat": -6.0 * sign},
+    }
+
+
+DANCE_BOUNCE = _merge({"hip": {"flex": 15.0}, "knee": {"flex": 30.0}, "ankle": {"dorsi": 15.0}},
+                      {"shoulder": {"flex": 70.0, "abd": 30.0}, "elbow": {"flex": 90.0}})
+
+HIGH_KNEE_LEGS = [(85, 100, 0), (35, 50, -5), (2, 10, -15), (35, 50, -5)]
+HIGH_KNEE_ARMS = [(-35, 90), (0, 90), (45, 90), (0, 90)]
+
+
+def _pick_up(reach):
+    return {
+        "root": {"pitch": 55.0 * reach},
+        "hip": {"flex": 110.0 * reach, "abd": 10.0 * reach},
+        "knee": {"flex": 95.0 * reach},
+        "ankle": {"dorsi": 40.0 * reach},
+        "spine": {"flex": 25.0 * reach},
+        "shoulder.R": {"flex": 8.0 + 75.0 * reach, "abd": 8.0},
+        "elbow.R": {"flex": 15.0 - 10.0 * reach},
+        "shoulder.L": {"flex": 45.0 * reach, "abd": 8.0 + 10.0 * reach},
+        "elbow.L": {"flex": 15.0 + 45.0 * reach},
+    }
+
+
+def _arms(flex, abd, hadd, ext, elbow, side=None, wrist=0.0):
+    """Shoulder and elbow angles for one side, or both mirrored."""
+    sfx = f".{side}" if side else ""
+    return {
+        f"shoulder{sfx}": {"flex": flex, "abd": abd, "hadd": hadd, "ext": ext},
+        f"elbow{sfx}": {"flex": elbow},
+        f"wrist{sfx}": {"flex": wrist},
+    }
+
+
+# Contact poses: shoulder and elbow angles found by minimising the hand-to-target distance
+# on the reference body (library.contact_distance), then rounded.
+HANDS_ON_HIPS = _arms(-10, 45, 0, -80, 100)
+ARMS_CROSSED = _merge(_arms(60, 10, 40, -60, 110, "L"), _arms(55, 10, 35, -60, 117, "R"))
+CLAP_OPEN = _arms(55, 15, 5, -27, 36)
+CLAP_SHUT = _arms(55, 15, 22, -27, 36)
+HAND_ON_HEAD = _arms(56, 62, 0, 0, 138, "R")
+HANDS_ON_KNEES = _merge(
+    {"root": {"pitch": 40.0}, "hip": {"flex": 55.0}, "knee": {"flex": 30.0},
+     "ankle": {"dorsi": 15.0}, "spine": {"flex": 10.0}, "neck": {"flex": -20.0}},
+    _arms(40, 4, 0, 0, 0),
+)
+
+DEEP_SIT = _merge(_squat(95), {"shoulder": {"flex": 30.0}, "elbow": {"flex": 60.0}})
+WAVE_UP = {"shoulder.R": {"abd": 110.0, "ext": 60.0}, "elbow.R": {"flex": 95.0},
+           "neck": {"lat": -5.0}}
+WAVE_OUT = _merge(WAVE_UP, {"shoulder.R": {"abd": 110.0, "ext": 110.0}})
+
+
+def _clip(split, n_frames, keys, **kw):
+    return Clip(split, n_frames, tuple(keys), **kw)
+
+
+def _hold(pose, first, last, n_frames, rise=20):
+    """Stand, go to ``pose`` by ``first``, hold it to ``last``, stand again at the end."""
+    return ((0, STAND), (first, pose), (last, pose), (min(last + rise, n_frames - 1), STAND),
+            (n_frames - 1, STAND))
+
+
 CLIPS = {
+    # ---- train (21) ----
     "walk": Clip(
         "train", 3 * WALK_PERIOD, _cycle(_gait(8, WALK_LEGS, WALK_ARMS, _walk_extra), WALK_PERIOD),
         tags=("locomotion", "loop"), period=WALK_PERIOD, plant=WALK_PLANT,
@@ -151,19 +387,145 @@ CLIPS = {
     "run": Clip(
         "train", 5 * RUN_PERIOD, _cycle(_gait(8, RUN_LEGS, RUN_ARMS, _run_extra), RUN_PERIOD),
         tags=("locomotion", "airborne", "loop"), period=RUN_PERIOD, plant=RUN_PLANT,
-        flights=((8, 11), (19, 22)),
+        flights=((9, 12), (21, 24)),
     ),
-    "squat": Clip(
-        "train", 90,
-        ((0, STAND), (30, _squat(80)), (45, _squat(80)), (75, STAND), (89, STAND)),
+    "squat": _clip(
+        "train", 90, [(0, STAND), (30, _squat(80)), (45, _squat(80)), (75, STAND), (89, STAND)],
         tags=("athletic",),
     ),
-    "wave": Clip(
+    "lunge": _clip(
         "train", 90,
-        (
-            (0, STAND), (15, _wave("R", 60)), (27, _wave("R", 110)), (39, _wave("R", 60)),
-            (51, _wave("R", 110)), (63, _wave("R", 60)), (78, STAND), (89, STAND),
-        ),
+        [(0, STAND), (14, _merge(_lunge(0), {"hip.L": {"flex": 45.0}, "knee.L": {"flex": 60.0}})),
+         (30, _lunge(90)), (48, _lunge(90)),
+         (62, _merge(_lunge(20), {"hip.L": {"flex": 40.0}, "knee.L": {"flex": 55.0}})),
+         (76, STAND), (89, STAND)],
+        tags=("athletic",), plant=((0, "R"),),
+    ),
+    "side_step": _clip(
+        "train", 120,
+        [(0, STAND), (10, _side_step(18, 0, 8)), (20, _side_step(12, 10)),
+         (30, _side_step(2, 12, 0, 8)), (40, STAND),
+         (50, _side_step(18, 0, 8)), (60, _side_step(12, 10)),
+         (70, _side_step(2, 12, 0, 8)), (80, STAND),
+         (90, _side_step(0, 18, 0, 8)), (100, _side_step(10, 12)),
+         (110, _side_step(12, 2, 8)), (119, STAND)],
+        tags=("locomotion",),
+        plant=((0, "R"), (20, "L"), (40, "R"), (60, "L"), (80, "L"), (100, "R")),
+    ),
+    "kick": _clip(
+        "train", 75,
+        [(0, STAND), (12, GUARD), (21, _kick(75, 110, 0)), (29, _kick(85, 10, -30)),
+         (37, _kick(75, 110, 0)), (49, GUARD), (62, STAND), (74, STAND)],
+        tags=("athletic",),
+    ),
+    "wave": _clip(
+        "train", 90,
+        [(0, STAND), (15, WAVE_UP), (27, WAVE_OUT), (39, WAVE_UP), (51, WAVE_OUT),
+         (63, WAVE_UP), (78, STAND), (89, STAND)],
         tags=("gesture",),
+    ),
+    "arm_circles": _clip(
+        "train", 120,
+        [(0, STAND), *_loop_keys([_arm_circle(k) for k in range(4)], 16, 28, 3),
+         (16 + 84, _arm_circle(0)), (119, STAND)],
+        tags=("gesture",),
+    ),
+    "boxing": _clip(
+        "train", 120,
+        [(0, STAND), (15, GUARD), (22, _punch("L", 10)), (30, GUARD), (40, _punch("R", 30)),
+         (50, GUARD), (58, _punch("L", 10)), (65, GUARD), (73, _punch("L", 10)),
+         (80, GUARD), (90, _punch("R", 30)), (102, GUARD), (119, STAND)],
+        tags=("athletic",),
+    ),
+    "reach_up": _clip("train", 90, _hold(_reach_up(1.0), 30, 50, 90, rise=25),
+                      tags=("gesture",)),
+    "bend_forward": _clip("train", 90, _hold(_bend(75.0), 35, 55, 90, rise=25),
+                          tags=("athletic",)),
+    "torso_twist": _clip(
+        "train", 120,
+        [(0, STAND), (15, _twist(0)), (35, _twist(45)), (60, _twist(-45)), (85, _twist(45)),
+         (105, _twist(0)), (119, STAND)],
+        tags=("athletic",),
+    ),
+    "sit_down_stand_up": _clip(
+        "train", 120,
+        [(0, STAND), (40, DEEP_SIT), (72, DEEP_SIT),
+         (85, _squat(80)), (105, STAND), (119, STAND)],
+        tags=("athletic",),
+    ),
+    "jump": _clip(
+        "train", 75,
+        [(0, STAND), (14, _jump_pose("crouch")), (24, _jump_pose("push")),
+         (30, _jump_pose("air")), (36, _jump_pose("land")), (44, _jump_pose("crouch")),
+         (62, STAND), (74, STAND)],
+        tags=("athletic", "airborne"), flights=((24, 36),),
+    ),
+    "throw": _clip(
+        "train", 90,
+        [(0, STAND), (25, _throw("wind")), (35, _throw("wind")), (43, _throw("release")),
+         (55, _throw("follow")), (75, STAND), (89, STAND)],
+        tags=("athletic",), plant=((0, "R"),),
+    ),
+    "dance": _clip(
+        "train", 120,
+        [(0, STAND), *_loop_keys([_dance("L"), DANCE_BOUNCE, _dance("R"), DANCE_BOUNCE],
+                                 12, 32, 3), (108, _dance("L")), (119, STAND)],
+        tags=("gesture",), plant=((0, None),),
+    ),
+    "side_bend": _clip(
+        "train", 90,
+        [(0, STAND), (22, {"spine": {"lat": 30.0}, "shoulder.R": {"abd": 160.0},
+                           "elbow.R": {"flex": 20.0}}),
+         (34, {"spine": {"lat": 30.0}, "shoulder.R": {"abd": 160.0}, "elbow.R": {"flex": 20.0}}),
+         (46, STAND),
+         (66, {"spine": {"lat": -30.0}, "shoulder.L": {"abd": 160.0},
+               "elbow.L": {"flex": 20.0}}),
+         (78, STAND), (89, STAND)],
+        tags=("gesture",),
+    ),
+    "hands_on_hips": _clip("train", 90, _hold(HANDS_ON_HIPS, 25, 65, 90),
+                           tags=("contact",), contacts=((25, 65, "L", "hip.L"),
+                                                        (25, 65, "R", "hip.R"))),
+    "arms_crossed": _clip("train", 90, _hold(ARMS_CROSSED, 25, 65, 90),
+                          tags=("contact",), contacts=((25, 65, "L", "upperarm.R"),
+                                                       (25, 65, "R", "upperarm.L"))),
+    "clap": _clip(
+        "train", 90,
+        [(0, STAND), (18, CLAP_OPEN), *[(24 + 8 * k, CLAP_SHUT if k % 2 == 0 else CLAP_OPEN)
+                                       for k in range(7)], (89, STAND)],
+        tags=("contact", "gesture"),
+        contacts=tuple((24 + 16 * k, 24 + 16 * k, "L", "hand.R") for k in range(4)),
+    ),
+    "hand_on_head": _clip("train", 90, _hold(HAND_ON_HEAD, 25, 65, 90),
+                          tags=("contact",), contacts=((25, 65, "R", "head"),)),
+    # ---- heldout ----
+    "turn_around": _clip(
+        "heldout", 90,
+        [(0, STAND), (10, _step_turn(30, "L")), (20, _step_turn(60)), (30, _step_turn(90, "R")),
+         (40, _step_turn(120)), (50, _step_turn(150, "L")), (60, _step_turn(180)),
+         (75, _merge(STAND, {"root": {"yaw": 180.0}})), (89, {"root": {"yaw": 180.0}})],
+        tags=("locomotion",), plant=((0, "R"), (20, "L"), (40, "R"), (60, "L")),
+    ),
+    "star_jump": Clip(
+        "heldout", 108,
+        _cycle([_jack(0, 10, 10), _jack(0, 20, 30, 10), _jack(4, 60, 5, -25),
+                _jack(20, 130, 5, -20), _jack(20, 165, 10, -15), _jack(20, 165, 30, 10),
+                _jack(18, 160, 5, -25), _jack(8, 90, 5, -20), _jack(0, 20, 10, -15),
+                _jack(0, 10, 20, 5)], 36),
+        tags=("athletic", "airborne", "loop"), period=36, plant=((0, None),),
+        flights=((8, 16), (24, 31)),
+    ),
+    "high_knees": Clip(
+        "heldout", 100, _cycle(_gait(4, HIGH_KNEE_LEGS, HIGH_KNEE_ARMS), 20),
+        tags=("athletic", "loop"), period=20, plant=((0, None),),
+    ),
+    "pick_up": _clip("heldout", 90, _hold(_pick_up(1.0), 35, 50, 90, rise=28),
+                     tags=("athletic",)),
+    "hands_on_knees": _clip("heldout", 90, _hold(HANDS_ON_KNEES, 30, 62, 90),
+                            tags=("contact",), contacts=((30, 62, "L", "knee.L"),
+                                                         (30, 62, "R", "knee.R"))),
+    "mpfb_walkcycle": Clip(
+        "heldout", 100, tags=("locomotion", "loop"), period=50, plant=((0, "L"), (25, "R")),
+        source="mpfb2/walkcycles/crappy_experimental_female.json",
     ),
 }

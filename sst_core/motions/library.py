@@ -76,6 +76,68 @@ def _grounding_body():
     return body, rest, soles
 
 
+def _dominant_bones(body) -> np.ndarray:
+    weights = body.model.vertex_bone_weights  # (V, 9)
+    indices = body.model.vertex_bone_indices  # (V, 9)
+    return indices.gather(1, weights.argmax(1, keepdim=True))[:, 0].numpy()  # (V,)
+
+
+REGIONS = ("hand.L", "hand.R", "hip.L", "hip.R", "head", "knee.L", "knee.R",
+           "upperarm.L", "upperarm.R")
+
+
+def region_mask(region: str) -> np.ndarray:
+    """Vertices of a body region on the grounding body, ``(V,)`` bool.
+
+    Regions are chosen by each vertex's most-weighted bone: ``hand.*`` (wrist, palm and
+    fingers), ``hip.*`` (the side of the waist, where a hand rests on the hip),
+    ``head``, ``knee.*`` (within 8 cm of the knee joint) and ``upperarm.*``.
+    """
+    if region not in REGIONS:
+        raise KeyError(f"unknown region {region!r}; valid: {', '.join(REGIONS)}")
+    body, rest, _ = _grounding_body()
+    labels = np.array(body.bone_labels)[_dominant_bones(body)]  # (V,)
+    neutral = pose_reference(np.zeros((1, body.n_bones, 3)))[0]  # (V, 3)
+    part, _, side = region.partition(".")
+    sign = 1.0 if side == "L" else -1.0
+    if part == "hand":
+        hand = np.array([b.startswith(("finger", "metacarpal", "wrist")) for b in labels])
+        return hand & np.char.endswith(labels, f".{side}")
+    if part == "hip":
+        waist = np.isin(labels, ["spine05", "spine04", f"pelvis.{side}", f"upperleg01.{side}"])
+        height = (neutral[:, 2] > 0.85) & (neutral[:, 2] < 1.05)
+        return waist & height & (sign * neutral[:, 0] > 0.08)
+    if part == "head":
+        return labels == "head"
+    if part == "knee":
+        joint = body.bone_labels.index(f"lowerleg01.{side}")
+        heads = rest.bone_poses[0, :, :3, 3].numpy() + np.array([0, 0, rest.floor_shift[0]])
+        return np.linalg.norm(neutral - heads[joint], axis=1) < 0.08
+    return np.isin(labels, [f"upperarm01.{side}", f"upperarm02.{side}"])
+
+
+def contact_distance(verts: np.ndarray, hand: str, target: str) -> np.ndarray:
+    """Closest distance between a hand and a body region, per frame.
+
+    Parameters
+    ----------
+    verts : np.ndarray
+        ``(T, V, 3)`` vertices of the grounding body.
+    hand : str
+        ``"L"`` or ``"R"``.
+    target : str
+        One of :data:`REGIONS`.
+
+    Returns
+    -------
+    np.ndarray
+        ``(T,)`` metres.
+    """
+    a = verts[:, region_mask(f"hand.{hand}")]  # (T, A, 3)
+    b = verts[:, region_mask(target)]  # (T, B, 3)
+    return np.linalg.norm(a[:, :, None] - b[:, None], axis=-1).min(axis=(1, 2))
+
+
 def pose_reference(rotvecs: np.ndarray, translation: np.ndarray | None = None) -> np.ndarray:
     """Pose the reference body used for grounding.
 
@@ -92,8 +154,8 @@ def pose_reference(rotvecs: np.ndarray, translation: np.ndarray | None = None) -
         ``(T, V, 3)`` float32 vertices.
     """
     body, rest, _ = _grounding_body()
-    rv = torch.from_numpy(np.asarray(rotvecs, dtype=np.float32))
-    tr = torch.zeros(len(rv), 3) if translation is None else torch.from_numpy(
+    rv = torch.tensor(np.asarray(rotvecs, dtype=np.float32))
+    tr = torch.zeros(len(rv), 3) if translation is None else torch.tensor(
         np.asarray(translation, dtype=np.float32)
     )
     return body.pose(rest, rv, tr).numpy()
@@ -175,18 +237,24 @@ def build_motion(name: str) -> Motion:
     if clip.source is not None:
         from sst_core.motions.walkcycle import load_walkcycle
 
-        rotvecs = load_walkcycle(clip.source, clip.n_frames)
+        body, _, _ = _grounding_body()
+        orientations = body.model.reference_bone_orientations.numpy().astype(np.float64)
+        rotvecs = load_walkcycle(clip.source, clip.n_frames, body.bone_labels, orientations)
     else:
         body, _, _ = _grounding_body()
         times = [t for t, _ in clip.keys]
         keys = np.stack([pose_rotvecs(p, body.bone_labels) for _, p in clip.keys])  # (K, J, 3)
         rotvecs = interpolate(times, unwrap_rotvecs(keys), clip.n_frames, clip.period)
     translation = solve_translation(clip, rotvecs)
+    rotvecs = rotvecs.astype(np.float32)
+    translation = translation.astype(np.float32)
+    rotvecs.setflags(write=False)  # shared by the cache
+    translation.setflags(write=False)
     return Motion(
         name=name,
         split=clip.split,
-        rotvecs=rotvecs.astype(np.float32),
-        translation=translation.astype(np.float32),
+        rotvecs=rotvecs,
+        translation=translation,
         fps=FPS,
         tags=clip.tags,
     )

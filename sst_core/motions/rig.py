@@ -33,9 +33,10 @@ MIRROR = np.array([1.0, -1.0, -1.0])
 # values include the 42-degree offsets above.
 JOINT_LIMITS_DEG = {
     "root": 190.0,  # the whole body: turning around
-    "upperleg01": 130.0,  # hip: flexion to a deep squat
+    "upperleg01": 140.0,  # hip: flexion to a deep squat, knees bent
     "lowerleg01": 150.0,  # knee flexion
     "foot": 45.0,  # ankle
+    "spine05": 30.0,
     "spine04": 30.0,
     "spine03": 30.0,
     "spine02": 30.0,
