@@ -129,6 +129,11 @@ def _say_first_build(topology: str) -> None:
 
 @functools.lru_cache(maxsize=4)
 def _anny(topology: str, with_local_changes: bool):
+    import warp
+
+    # anny's skinning kernels initialise warp, which greets on stdout; keep stdout clean
+    # for machine-readable output such as ``sst-data list --json``
+    warp.config.log_level = max(warp.config.log_level, warp.LOG_WARNING)
     import anny
 
     _say_first_build(topology)

@@ -89,3 +89,7 @@ def _main(argv) -> int:
 def main(argv=None) -> int:
     """Entry point of ``sst-data``."""
     return run(_main, argv, prog="sst-data", catch=(KeyError,))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
