@@ -32,6 +32,7 @@ BACKGROUND = "white"
 TEXT_COLOR = "#202020"
 MARKER_COLOR = "#00c8ff"
 VIEW_ANGLE_DEG = 30.0
+NORMALS_BATCH = 16
 BODY_BAND = (0.22, 0.89)  # bodies fill this vertical part of a panel: text above and below
 
 
@@ -150,6 +151,7 @@ class Explorer:
         self.panels = make_panels(data)
         self.selection: tuple | None = None  # (panel key, vertex)
         self._listeners: list[Callable[[PlaybackState, PlaybackState], None]] = []
+        self._normals: dict[int, np.ndarray] = {}
         self._faces_t = torch.from_numpy(np.ascontiguousarray(data.faces, dtype=np.int64))
         self._shift = self._display_shifts()  # (T, 3)
         self._identity_shift = self._centre_shift(data.identity[None])[0]  # (3,)
@@ -198,7 +200,7 @@ class Explorer:
 
     def _add_panel(self, panel: Panel, faces: np.ndarray) -> None:
         mesh = pv.PolyData(self._shown(panel, 0).astype(np.float32), faces)
-        mesh.point_data["Normals"] = self._normals(mesh.points)
+        mesh.point_data["Normals"] = self._frame_normals(panel, 0)
         mesh.point_data.active_normals_name = "Normals"
         if panel.key == HEATMAP:
             mesh.point_data["distance_mm"] = self.heatmap.values_mm[0].copy()
@@ -346,16 +348,30 @@ class Explorer:
             mesh = self.meshes[panel.key]
             verts = self._shown(panel, t)  # (V, 3)
             mesh.points[:] = verts
-            mesh.point_data["Normals"][:] = self._normals(verts)
+            mesh.point_data["Normals"][:] = self._frame_normals(panel, t)
             if panel.key == HEATMAP:
                 mesh.point_data["distance_mm"][:] = self.heatmap.values_mm[t]
         self.texts["counter"].input = self._counter_text()
         self.texts["stats"].input = self.heatmap.stats_text(t)
         self._update_selection()
 
-    def _normals(self, verts: np.ndarray) -> np.ndarray:
-        verts_t = torch.from_numpy(np.ascontiguousarray(verts, dtype=np.float32))  # (V, 3)
-        return vertex_normals(verts_t[None], self._faces_t)[0].numpy()
+    def _frame_normals(self, panel: Panel, frame: int) -> np.ndarray:
+        """Unit vertex normals of ``panel`` at ``frame``, ``(V, 3)``.
+
+        Computed for the whole sequence on first use, in batches: one batched call costs
+        a few ms per frame where one call per frame costs tens on a busy CPU.  Panels
+        showing the same frames (output and heatmap) share them.
+        """
+        key = id(panel.frames)
+        if key not in self._normals:
+            chunks = []
+            for start in range(0, len(panel.frames), NORMALS_BATCH):
+                verts = torch.from_numpy(np.ascontiguousarray(
+                    panel.frames[start : start + NORMALS_BATCH], dtype=np.float32
+                ))  # (B, V, 3)
+                chunks.append(vertex_normals(verts, self._faces_t).numpy())
+            self._normals[key] = np.concatenate(chunks)  # (T, V, 3)
+        return self._normals[key][0 if len(panel.frames) == 1 else frame]
 
     def _counter_text(self) -> str:
         s = self.state
