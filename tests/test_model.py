@@ -139,3 +139,11 @@ def test_discriminator_accepts_any_vertex_count():
     d = Discriminator(PRESETS["tiny"])
     assert d(torch.rand(2, 10, 3)).shape == (2,)
     assert d(torch.rand(2, 1000, 3)).shape == (2,)
+
+
+def test_batched_forward_equals_one_frame_at_a_time_in_float64():
+    g = _perturbed().double()
+    pose, identity = torch.rand(5, 40, 3, dtype=torch.float64), torch.rand(1, 40, 3).double()
+    style = g.style(identity - centre_xy(identity))
+    one = torch.cat([g.deform(pose[i : i + 1], style) for i in range(5)])
+    torch.testing.assert_close(g.deform(pose, style), one, rtol=0, atol=1e-12)

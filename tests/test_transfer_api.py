@@ -1,0 +1,159 @@
+"""The inference API: style caching, batching, streaming, checkpoint loading and errors."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from sst_core.checkpoint import export_checkpoint, load_checkpoint, save_checkpoint
+from sst_core.corpus import Corpus
+from sst_core.errors import InputError
+from sst_core.model import PRESETS, Generator
+from sst_core.transfer import transfer, transfer_stream
+
+# float32 kernels round differently by batch size (up to ~20 um seen here; float64 agrees
+# exactly, see test_model): 0.1 mm is far below the model's accuracy
+ATOL = 1e-4
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """A tiny generator with a non-zero head, saved as a 615-vertex checkpoint."""
+    torch.manual_seed(0)
+    g = Generator(PRESETS["tiny"])
+    nn.init.normal_(g.head.weight, std=0.2)
+    nn.init.normal_(g.head.bias, std=0.05)
+    path = tmp_path_factory.mktemp("ckpt") / "model.pt"
+    payload = {
+        "method": "sst",
+        "model_config": PRESETS["tiny"].to_dict(),
+        "train_config": {},
+        "topology": "notoes_collapse5pc",
+        "n_vertices": 615,
+        "step": 7,
+        "metrics": {"val_unseen_identity": {"rmse_m": 0.1}},
+        "generator": g.state_dict(),
+    }
+    save_checkpoint(path, payload)
+    return path
+
+
+@pytest.fixture(scope="module")
+def meshes(tiny_corpus):
+    """``(identity (V, 3), frames (T, V, 3))`` numpy float32 from the tiny corpus."""
+    t = Corpus(tiny_corpus).eval_triplets("val_unseen_identity")
+    return t.identity[0].numpy(), t.pose[:7].numpy()
+
+
+def test_load_checkpoint_rebuilds_the_saved_model(checkpoint):
+    model = load_checkpoint(checkpoint)
+    assert isinstance(model, Generator) and not model.training
+    assert (model.topology, model.n_vertices, model.step) == ("notoes_collapse5pc", 615, 7)
+    assert model.metrics["val_unseen_identity"]["rmse_m"] == 0.1
+    assert model.head.weight.abs().max() > 0
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+
+
+def test_style_caching_transfer_equals_the_plain_forward(checkpoint, meshes):
+    model = load_checkpoint(checkpoint)
+    identity, frames = meshes
+    out = transfer(model, identity, frames, batch_size=3)
+    with torch.no_grad():
+        plain = model(
+            torch.from_numpy(frames), torch.from_numpy(identity)[None].expand(len(frames), -1, -1)
+        )
+    np.testing.assert_allclose(out, plain.numpy(), atol=ATOL, rtol=0)
+    assert np.abs(out - frames).max() > 1e-3  # the model does move the vertices
+
+
+@pytest.mark.parametrize("batch_size", [2, 4, 16])
+def test_transfer_in_batches_equals_frame_by_frame(checkpoint, meshes, batch_size):
+    model = load_checkpoint(checkpoint)
+    identity, frames = meshes
+    one = np.stack([transfer(model, identity, f) for f in frames])
+    batched = transfer(model, identity, frames, batch_size=batch_size)
+    assert batched.shape == frames.shape and batched.dtype == np.float32
+    np.testing.assert_allclose(batched, one, atol=ATOL, rtol=0)
+
+
+def test_transfer_stream_reads_frames_lazily_and_in_order(checkpoint, meshes):
+    model = load_checkpoint(checkpoint)
+    identity, frames = meshes
+    read = []
+
+    def lazy():
+        for i, f in enumerate(frames):
+            read.append(i)
+            yield f
+
+    stream = transfer_stream(model, identity, lazy(), batch_size=3)
+    first = next(stream)
+    assert read == [0, 1, 2]  # one batch read, no more
+    rest = list(stream)
+    np.testing.assert_allclose(
+        np.stack([first, *rest]), transfer(model, identity, frames), atol=ATOL, rtol=0
+    )
+
+
+def test_single_frame_in_single_frame_out_and_progress(checkpoint, meshes):
+    model = load_checkpoint(checkpoint)
+    identity, frames = meshes
+    assert transfer(model, identity, frames[0]).shape == (615, 3)
+    done = []
+    transfer(model, identity, frames, batch_size=4, progress=done.append)
+    assert done == list(range(1, len(frames) + 1))
+
+
+def test_wrong_vertex_count_is_an_input_error(checkpoint, meshes):
+    model = load_checkpoint(checkpoint)
+    identity, frames = meshes
+    with pytest.raises(InputError, match="model expects 615"):
+        transfer(model, identity[:600], frames[:, :600])
+    with pytest.raises(ValueError, match="vertices"):
+        transfer(model, identity, frames[:, :600])
+    with pytest.raises(ValueError, match="batch_size"):
+        transfer(model, identity, frames, batch_size=0)
+    with pytest.raises(ValueError, match=r"\(T, V, 3\)"):
+        transfer(model, identity, frames[..., :2])
+
+
+def test_export_halves_the_weights_and_keeps_the_outputs(checkpoint, meshes, tmp_path):
+    exported = export_checkpoint(checkpoint, tmp_path / "small.pt")
+    assert exported.stat().st_size < checkpoint.stat().st_size
+    identity, frames = meshes
+    full = transfer(load_checkpoint(checkpoint), identity, frames)
+    half = transfer(load_checkpoint(exported), identity, frames)
+    error = np.linalg.norm(half - full, axis=-1)  # (T, V) metres
+    # fp16 weights moved this random tiny model's vertices by up to ~7 mm, median ~0.9 mm
+    assert error.max() < 2e-2 and np.median(error) < 2e-3, (error.max(), np.median(error))
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"", b"not a checkpoint at all", b"PK\x03\x04broken zip"],
+    ids=["empty", "text", "broken-zip"],
+)
+def test_load_checkpoint_on_a_bad_file_raises_input_error(tmp_path, content):
+    path = tmp_path / "bad.pt"
+    path.write_bytes(content)
+    with pytest.raises(InputError, match="bad.pt") as info:
+        load_checkpoint(path)
+    assert info.value.path == path
+    assert "\n" not in str(info.value)
+
+
+def test_load_checkpoint_on_a_foreign_torch_file_raises_input_error(tmp_path):
+    path = tmp_path / "foreign.pt"
+    torch.save({"state_dict": {}}, path)
+    with pytest.raises(InputError, match="not an sst checkpoint"):
+        load_checkpoint(path)
+    torch.save([1, 2, 3], path)
+    with pytest.raises(InputError, match="not an sst checkpoint"):
+        load_checkpoint(path)
+
+
+def test_load_checkpoint_on_a_missing_file_raises_input_error(tmp_path):
+    with pytest.raises(InputError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "nowhere.pt")
+    with pytest.raises(InputError):
+        load_checkpoint(tmp_path)  # a folder is not a checkpoint file
