@@ -24,7 +24,8 @@ def parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="NAME=CHECKPOINT",
-        help="a method to evaluate, e.g. proposed_with_d=runs/d/last.pt (repeatable)",
+        help="a method to evaluate, e.g. proposed_with_d=runs/d/last.pt (repeatable); "
+        "ratios are taken to the one named npt",
     )
     p.add_argument("--copy-floor", action="store_true", help="add the copy-the-input floor")
     p.add_argument("--out", required=True, help="folder for report.{md,csv,json,png}")
