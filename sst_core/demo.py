@@ -24,7 +24,7 @@ from sst_core.body import DEFAULT_TOPOLOGY, get_body
 from sst_core.corpus import CorpusConfig, all_identities, motion_entry
 from sst_core.io import atomic_folder, write_mesh
 
-DEMO = {"source": "train_03", "target": "val_heavy", "motion": "boxing", "frames": 60}
+DEMO = {"source": "train_03", "target": "val_heavy", "motion": "star_jump", "frames": 60}
 
 
 @dataclasses.dataclass(frozen=True)

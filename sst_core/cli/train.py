@@ -12,7 +12,9 @@ import argparse
 import dataclasses
 import json
 import sys
+from pathlib import Path
 
+from sst_core.checkpoint import export_checkpoint
 from sst_core.cli.common import run
 from sst_core.corpus import Corpus
 from sst_core.model import PRESETS
@@ -35,6 +37,11 @@ def parser() -> argparse.ArgumentParser:
     for name in ("adversarial", "reconstruction", "edge", "distance"):
         p.add_argument(f"--w-{name}", type=float, default=getattr(defaults.weights, name))
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument(
+        "--export",
+        metavar="PATH",
+        help="do not train: write OUT/last.pt stripped for inference (fp16 weights) to PATH",
+    )
     return p
 
 
@@ -50,6 +57,10 @@ def config_from_args(args) -> TrainConfig:
 
 def _main(argv) -> int:
     args = parser().parse_args(argv)
+    if args.export:
+        path = export_checkpoint(Path(args.out) / "last.pt", args.export)
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+        return 0
     config = config_from_args(args)
     Corpus(config.corpus)  # a missing corpus fails here, in one line
     metrics = train(config, resume=args.resume)

@@ -1,0 +1,46 @@
+"""The shipped model: it loads from the package, is small, and really transfers shape."""
+
+import numpy as np
+import pytest
+import torch
+
+import sst_core
+from sst_core.demo import DEMO, demo_arrays, ensure_demo
+from sst_core.metrics import rmse
+from sst_core.motions import get_motion
+from sst_core.transfer import pretrained_path
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    return demo_arrays(ensure_demo(tmp_path_factory.mktemp("demo")))
+
+
+def test_shipped_checkpoint_is_small_fp16_and_complete():
+    path = pretrained_path()
+    assert path.stat().st_size <= 25 * 2**20
+    data = torch.load(path, map_location="cpu", weights_only=False)
+    assert {"model_config", "topology", "n_vertices", "step", "corpus", "metrics", "normalisation"} <= set(data)
+    assert all(v.dtype == torch.float16 for v in data["generator"].values())
+    assert "g_opt" not in data and "discriminator" not in data  # stripped for inference
+
+
+def test_loads_as_the_default_topology():
+    model = sst_core.load_pretrained()
+    assert model.topology == "notoes" and model.n_vertices == 12272
+    assert not model.training
+
+
+def test_demo_is_unseen_identity_and_held_out_motion(demo):
+    assert DEMO["target"].startswith("val_")
+    assert get_motion(DEMO["motion"]).split == "heldout"
+    assert demo["seq"].shape == demo["gt"].shape == (DEMO["frames"], 12272, 3)
+
+
+def test_beats_the_copy_floor_by_three_times_on_the_demo(demo):
+    model = sst_core.load_pretrained()
+    out = sst_core.transfer(model, demo["identity"], demo["seq"])
+    ours = float(np.mean(rmse(out, demo["gt"])))
+    floor = float(np.mean(rmse(demo["seq"], demo["gt"])))
+    print(f"demo RMSE: model {ours * 1000:.1f} mm, copy floor {floor * 1000:.1f} mm")
+    assert ours * 3 <= floor

@@ -1,0 +1,124 @@
+"""sst-transfer: outputs, determinism, and every bad-input path (one line, exit 2, nothing written)."""
+
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from sst_core.checkpoint import load_checkpoint
+from sst_core.cli.transfer import main
+from sst_core.io import read_mesh, read_sequence
+from sst_core.transfer import transfer
+
+
+def run(capsys, *argv):
+    status = main([str(a) for a in argv])
+    return status, capsys.readouterr().err.strip()
+
+
+def test_writes_one_mesh_per_frame_and_matches_the_api(tiny_example, tiny_checkpoint, tmp_path, capsys):
+    out = tmp_path / "out"
+    status, err = run(capsys, tiny_example.identity, tiny_example.seq, "-o", out,
+                      "--checkpoint", tiny_checkpoint, "--batch", "4")  # fmt: skip
+    assert status == 0, err
+    seq = read_sequence(tiny_example.seq)
+    assert sorted(p.name for p in out.iterdir()) == [p.name for p in seq.paths]
+    # an untrained model's output need not look human, so read it without the body checks
+    written = [trimesh.load(out / p.name, process=False) for p in seq.paths]
+    np.testing.assert_array_equal(written[0].faces, seq.faces)
+    model = load_checkpoint(tiny_checkpoint)
+    expected = transfer(model, read_mesh(tiny_example.identity).vertices, seq.vertices)
+    np.testing.assert_allclose(np.stack([w.vertices for w in written]), expected, atol=1e-4)
+    assert "sst-transfer" in err  # the progress bar
+
+
+def test_deterministic(tiny_example, tiny_checkpoint, tmp_path, capsys):
+    for name in ("a", "b"):
+        assert run(capsys, tiny_example.identity, tiny_example.seq, "-o", tmp_path / name,
+                   "--checkpoint", tiny_checkpoint)[0] == 0  # fmt: skip
+    for f in (tmp_path / "a").iterdir():
+        assert f.read_bytes() == (tmp_path / "b" / f.name).read_bytes()
+
+
+def test_existing_output_needs_force(tiny_example, tiny_checkpoint, tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "frame_0000.ply").write_text("precious")
+    status, err = run(capsys, tiny_example.identity, tiny_example.seq, "-o", out,
+                      "--checkpoint", tiny_checkpoint)  # fmt: skip
+    assert status == 2 and "--force" in err and len(err.splitlines()) == 1
+    assert (out / "frame_0000.ply").read_text() == "precious"
+    status, _ = run(capsys, tiny_example.identity, tiny_example.seq, "-o", out,
+                    "--checkpoint", tiny_checkpoint, "--force")  # fmt: skip
+    assert status == 0
+    assert trimesh.load(out / "frame_0000.ply", process=False).vertices.shape == (615, 3)
+
+
+def bad_sequence(tmp_path, tiny_example, kind):
+    seq = tmp_path / f"seq_{kind}"
+    shutil.copytree(tiny_example.seq, seq)
+    frame = seq / "frame_0003.ply"
+    if kind == "truncated":
+        frame.write_bytes(frame.read_bytes()[:500])
+    elif kind == "vertex_count":
+        m = trimesh.load(frame, process=False)
+        trimesh.Trimesh(m.vertices[:600], m.faces[(m.faces < 600).all(1)], process=False).export(frame)
+    elif kind == "nan":
+        m = trimesh.load(frame, process=False)
+        v = np.array(m.vertices)
+        v[5] = np.nan
+        trimesh.Trimesh(v, m.faces, process=False).export(frame)
+    elif kind == "millimetres":
+        for f in seq.iterdir():
+            m = trimesh.load(f, process=False)
+            trimesh.Trimesh(np.array(m.vertices) * 1000, m.faces, process=False).export(f)
+    elif kind == "empty":
+        shutil.rmtree(seq)
+        seq.mkdir()
+    return seq, frame
+
+
+@pytest.mark.parametrize(
+    "kind,words",
+    [("truncated", "frame_0003.ply"), ("vertex_count", "600 vertices"), ("nan", "non-finite"),
+     ("millimetres", "millimetres"), ("empty", "empty")],
+)  # fmt: skip
+def test_bad_sequences_exit_2_and_write_nothing(tiny_example, tiny_checkpoint, tmp_path, capsys, kind, words):
+    seq, _ = bad_sequence(tmp_path, tiny_example, kind)
+    out = tmp_path / "out"
+    status, err = run(capsys, tiny_example.identity, seq, "-o", out, "--checkpoint", tiny_checkpoint)
+    assert status == 2
+    assert len(err.splitlines()) == 1 and err.startswith("sst-transfer: error: ")
+    assert words in err
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_topology_mismatch_names_both_counts(tiny_example, tmp_path, capsys):
+    """The shipped model expects 12,272 vertices; a 615-vertex identity is refused."""
+    status, err = run(capsys, tiny_example.identity, tiny_example.seq, "-o", tmp_path / "o")
+    assert status == 2
+    assert "615" in err and "12,272" in err and "notoes" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_missing_inputs(tiny_example, tiny_checkpoint, tmp_path, capsys):
+    status, err = run(capsys, tmp_path / "nope.ply", tiny_example.seq, "-o", tmp_path / "o",
+                      "--checkpoint", tiny_checkpoint)  # fmt: skip
+    assert status == 2 and "nope.ply" in err
+    status, err = run(capsys, tiny_example.identity, tiny_example.seq, "-o", tmp_path / "o",
+                      "--checkpoint", tmp_path / "missing.pt")  # fmt: skip
+    assert status == 2 and "missing.pt" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_console_script_has_no_traceback(tiny_example, tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "sst_core.cli.transfer", str(tmp_path / "x.ply"),
+         str(tiny_example.seq), "-o", str(tmp_path / "o")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
