@@ -71,7 +71,9 @@ def test_ground_truth_equals_the_body_model(tiny_corpus):
             torch.tensor(motion.translation[t : t + 1]),
         )[0]
         torch.testing.assert_close(batch.pose[k], posed, atol=1e-5, rtol=0)
-        torch.testing.assert_close(batch.identity[k], body.rest_vertices([target])[0], atol=1e-5, rtol=0)
+        torch.testing.assert_close(
+            batch.identity[k], body.rest_vertices([target])[0], atol=1e-5, rtol=0
+        )
 
 
 def test_training_triplets(tiny_corpus):

@@ -20,7 +20,15 @@ def test_shipped_checkpoint_is_small_fp16_and_complete():
     path = pretrained_path()
     assert path.stat().st_size <= 25 * 2**20
     data = torch.load(path, map_location="cpu", weights_only=False)
-    assert {"model_config", "topology", "n_vertices", "step", "corpus", "metrics", "normalisation"} <= set(data)
+    assert {
+        "model_config",
+        "topology",
+        "n_vertices",
+        "step",
+        "corpus",
+        "metrics",
+        "normalisation",
+    } <= set(data)
     assert all(v.dtype == torch.float16 for v in data["generator"].values())
     assert "g_opt" not in data and "discriminator" not in data  # stripped for inference
 

@@ -19,7 +19,9 @@ def run(capsys, *argv):
     return status, capsys.readouterr().err.strip()
 
 
-def test_writes_one_mesh_per_frame_and_matches_the_api(tiny_example, tiny_checkpoint, tmp_path, capsys):
+def test_writes_one_mesh_per_frame_and_matches_the_api(
+    tiny_example, tiny_checkpoint, tmp_path, capsys
+):
     out = tmp_path / "out"
     status, err = run(capsys, tiny_example.identity, tiny_example.seq, "-o", out,
                       "--checkpoint", tiny_checkpoint, "--batch", "4")  # fmt: skip
@@ -65,7 +67,9 @@ def bad_sequence(tmp_path, tiny_example, kind):
         frame.write_bytes(frame.read_bytes()[:500])
     elif kind == "vertex_count":
         m = trimesh.load(frame, process=False)
-        trimesh.Trimesh(m.vertices[:600], m.faces[(m.faces < 600).all(1)], process=False).export(frame)
+        trimesh.Trimesh(m.vertices[:600], m.faces[(m.faces < 600).all(1)], process=False).export(
+            frame
+        )
     elif kind == "nan":
         m = trimesh.load(frame, process=False)
         v = np.array(m.vertices)
@@ -86,10 +90,14 @@ def bad_sequence(tmp_path, tiny_example, kind):
     [("truncated", "frame_0003.ply"), ("vertex_count", "600 vertices"), ("nan", "non-finite"),
      ("millimetres", "millimetres"), ("empty", "empty")],
 )  # fmt: skip
-def test_bad_sequences_exit_2_and_write_nothing(tiny_example, tiny_checkpoint, tmp_path, capsys, kind, words):
+def test_bad_sequences_exit_2_and_write_nothing(
+    tiny_example, tiny_checkpoint, tmp_path, capsys, kind, words
+):
     seq, _ = bad_sequence(tmp_path, tiny_example, kind)
     out = tmp_path / "out"
-    status, err = run(capsys, tiny_example.identity, seq, "-o", out, "--checkpoint", tiny_checkpoint)
+    status, err = run(
+        capsys, tiny_example.identity, seq, "-o", out, "--checkpoint", tiny_checkpoint
+    )
     assert status == 2
     assert len(err.splitlines()) == 1 and err.startswith("sst-transfer: error: ")
     assert words in err
