@@ -1,4 +1,4 @@
-"""sst-transfer: outputs, determinism, and every bad-input path (one line, exit 2, nothing written)."""
+"""sst-transfer: outputs, determinism, every bad-input path (one line, exit 2, no writes)."""
 
 import shutil
 import subprocess
