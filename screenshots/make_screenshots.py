@@ -112,6 +112,7 @@ def desktop(paths, checkpoint, out: Path) -> None:
             time.sleep(0.2)
         wid = xdotool("search", "--name", "sst-view").split()[0]
         xdotool("windowfocus", "--sync", wid)
+        xdotool("mousemove", str(width - 1), str(height - 1))  # the cursor out of the way
         xdotool("key", "--delay", "80", *["Right"] * 30, "h")
         time.sleep(1.5)
         with tempfile.TemporaryDirectory() as tmp:
