@@ -13,7 +13,6 @@ from sst_core.baselines import (
     npt_widths,
 )
 from sst_core.checkpoint import load_checkpoint, read_checkpoint
-from sst_core.corpus import CorpusConfig, build_corpus
 from sst_core.model import (
     GENERATORS,
     PRESETS,
@@ -26,15 +25,6 @@ from sst_core.train import TrainConfig, Trainer
 from sst_core.transfer import transfer
 
 NPTS = ("npt", "npt_maxpool")
-
-
-@pytest.fixture(scope="session")
-def tiny_corpus(tmp_path_factory):
-    # one folder per session: test_eval.py builds into the same one, which then resumes
-    path = tmp_path_factory.getbasetemp() / "tiny_corpus"
-    config = CorpusConfig(topology="notoes_collapse5pc", n_train_identities=6, eval_triplets=8)
-    build_corpus(path, config, progress=False)
-    return path
 
 
 def _inputs(b=2, v=60, seed=0, dtype=torch.float32):

@@ -11,20 +11,11 @@ import torch
 
 from sst_core.checkpoint import read_checkpoint, save_checkpoint
 from sst_core.cli.eval import main
-from sst_core.corpus import SPLITS, Corpus, CorpusConfig, build_corpus
+from sst_core.corpus import SPLITS, Corpus
 from sst_core.errors import InputError
 from sst_core.evaluate import REPORT_FILES, evaluate, parse_method, write_report
 from sst_core.metrics import hausdorff_batch, pmd, rmse
 from sst_core.train import TrainConfig, Trainer
-
-
-@pytest.fixture(scope="session")
-def tiny_corpus(tmp_path_factory):
-    # the same folder as test_baselines.py's fixture: built once, resumed after
-    path = tmp_path_factory.getbasetemp() / "tiny_corpus"
-    config = CorpusConfig(topology="notoes_collapse5pc", n_train_identities=6, eval_triplets=8)
-    build_corpus(path, config, progress=False)
-    return path
 
 
 @pytest.fixture(scope="session")
