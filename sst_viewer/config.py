@@ -32,7 +32,7 @@ class ViewerConfig:
 
     window_size: tuple = (1600, 400)
     clim: float | None = None
-    fps: int = 24
+    fps: int = 30
     loop: bool = True
     follow: bool = True
     screenshot_dir: str = "."

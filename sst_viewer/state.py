@@ -39,7 +39,7 @@ class PlaybackState:
 
     frame: int = 0
     playing: bool = False
-    fps: int = 24
+    fps: int = 30
     loop: bool = True
     n_frames: int = 1
 
