@@ -306,3 +306,14 @@ def test_two_process_ddp_run_on_gloo(tiny_corpus, tmp_path):
     assert [r["step"] for r in records if "rec" in r] == [1, 2, 3, 4]  # rank 0 alone logs
     assert all(math.isfinite(r["total"]) for r in records if "total" in r)
     assert any("val" in r for r in records)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_training_on_cuda_with_bf16_autocast(tiny_corpus, tmp_path):
+    t = Trainer(_config(tiny_corpus, tmp_path, device="cuda", steps=2, amp=True))
+    t.fit(progress=False)
+    assert all(p.device.type == "cuda" for p in t.generator.parameters())
+    records = _losses(tmp_path)
+    assert all(math.isfinite(r["total"]) for r in records if "total" in r)
+    model = load_checkpoint(tmp_path / "last.pt")  # a CUDA run's checkpoint loads on the CPU
+    assert next(model.parameters()).device.type == "cpu"
