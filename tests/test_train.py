@@ -271,6 +271,17 @@ def test_resume_after_an_interruption_gives_the_same_losses(tiny_corpus, tmp_pat
             torch.testing.assert_close(sb[part][k], v, rtol=1e-6, atol=1e-7)
 
 
+def test_stop_at_then_resume_follows_the_longer_runs_schedule(tiny_corpus, tmp_path):
+    straight, staged = tmp_path / "straight", tmp_path / "staged"
+    Trainer(_config(tiny_corpus, straight, steps=4, ckpt_every=2)).fit(progress=False)
+    Trainer(_config(tiny_corpus, staged, steps=4, ckpt_every=2, stop_at=2)).fit(progress=False)
+    assert read_checkpoint(staged / "last.pt")["step"] == 2
+    Trainer(_config(tiny_corpus, staged, steps=4, ckpt_every=2)).fit(resume=True, progress=False)
+    a, b = _losses(straight), _losses(staged)
+    _assert_same_records([r for r in a if "rec" in r], [r for r in b if "rec" in r])
+    assert [r["step"] for r in b if "val" in r] == [2, 4]  # validated where it stopped
+
+
 def test_resume_of_a_finished_run_does_nothing(tiny_corpus, tmp_path):
     Trainer(_config(tiny_corpus, tmp_path, steps=2)).fit(progress=False)
     lines = (tmp_path / "log.jsonl").read_text()
