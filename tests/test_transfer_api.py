@@ -3,39 +3,16 @@
 import numpy as np
 import pytest
 import torch
-from torch import nn
 
-from sst_core.checkpoint import export_checkpoint, load_checkpoint, save_checkpoint
+from sst_core.checkpoint import export_checkpoint, load_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.errors import InputError
-from sst_core.model import PRESETS, Generator
+from sst_core.model import Generator
 from sst_core.transfer import transfer, transfer_stream
 
 # float32 kernels round differently by batch size (up to ~20 um seen here; float64 agrees
 # exactly, see test_model): 0.1 mm is far below the model's accuracy
 ATOL = 1e-4
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    """A tiny generator with a non-zero head, saved as a 615-vertex checkpoint."""
-    torch.manual_seed(0)
-    g = Generator(PRESETS["tiny"])
-    nn.init.normal_(g.head.weight, std=0.2)
-    nn.init.normal_(g.head.bias, std=0.05)
-    path = tmp_path_factory.mktemp("ckpt") / "model.pt"
-    payload = {
-        "method": "sst",
-        "model_config": PRESETS["tiny"].to_dict(),
-        "train_config": {},
-        "topology": "notoes_collapse5pc",
-        "n_vertices": 615,
-        "step": 7,
-        "metrics": {"val_unseen_identity": {"rmse_m": 0.1}},
-        "generator": g.state_dict(),
-    }
-    save_checkpoint(path, payload)
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +22,8 @@ def meshes(tiny_corpus):
     return t.identity[0].numpy(), t.pose[:7].numpy()
 
 
-def test_load_checkpoint_rebuilds_the_saved_model(checkpoint):
-    model = load_checkpoint(checkpoint)
+def test_load_checkpoint_rebuilds_the_saved_model(tiny_checkpoint):
+    model = load_checkpoint(tiny_checkpoint)
     assert isinstance(model, Generator) and not model.training
     assert (model.topology, model.n_vertices, model.step) == ("notoes_collapse5pc", 615, 7)
     assert model.metrics["val_unseen_identity"]["rmse_m"] == 0.1
@@ -54,8 +31,8 @@ def test_load_checkpoint_rebuilds_the_saved_model(checkpoint):
     assert all(p.dtype == torch.float32 for p in model.parameters())
 
 
-def test_style_caching_transfer_equals_the_plain_forward(checkpoint, meshes):
-    model = load_checkpoint(checkpoint)
+def test_style_caching_transfer_equals_the_plain_forward(tiny_checkpoint, meshes):
+    model = load_checkpoint(tiny_checkpoint)
     identity, frames = meshes
     out = transfer(model, identity, frames, batch_size=3)
     with torch.no_grad():
@@ -67,8 +44,8 @@ def test_style_caching_transfer_equals_the_plain_forward(checkpoint, meshes):
 
 
 @pytest.mark.parametrize("batch_size", [2, 4, 16])
-def test_transfer_in_batches_equals_frame_by_frame(checkpoint, meshes, batch_size):
-    model = load_checkpoint(checkpoint)
+def test_transfer_in_batches_equals_frame_by_frame(tiny_checkpoint, meshes, batch_size):
+    model = load_checkpoint(tiny_checkpoint)
     identity, frames = meshes
     one = np.stack([transfer(model, identity, f) for f in frames])
     batched = transfer(model, identity, frames, batch_size=batch_size)
@@ -76,8 +53,8 @@ def test_transfer_in_batches_equals_frame_by_frame(checkpoint, meshes, batch_siz
     np.testing.assert_allclose(batched, one, atol=ATOL, rtol=0)
 
 
-def test_transfer_stream_reads_frames_lazily_and_in_order(checkpoint, meshes):
-    model = load_checkpoint(checkpoint)
+def test_transfer_stream_reads_frames_lazily_and_in_order(tiny_checkpoint, meshes):
+    model = load_checkpoint(tiny_checkpoint)
     identity, frames = meshes
     read = []
 
@@ -95,8 +72,8 @@ def test_transfer_stream_reads_frames_lazily_and_in_order(checkpoint, meshes):
     )
 
 
-def test_single_frame_in_single_frame_out_and_progress(checkpoint, meshes):
-    model = load_checkpoint(checkpoint)
+def test_single_frame_in_single_frame_out_and_progress(tiny_checkpoint, meshes):
+    model = load_checkpoint(tiny_checkpoint)
     identity, frames = meshes
     assert transfer(model, identity, frames[0]).shape == (615, 3)
     done = []
@@ -104,8 +81,8 @@ def test_single_frame_in_single_frame_out_and_progress(checkpoint, meshes):
     assert done == list(range(1, len(frames) + 1))
 
 
-def test_wrong_vertex_count_is_an_input_error(checkpoint, meshes):
-    model = load_checkpoint(checkpoint)
+def test_wrong_vertex_count_is_an_input_error(tiny_checkpoint, meshes):
+    model = load_checkpoint(tiny_checkpoint)
     identity, frames = meshes
     with pytest.raises(InputError, match="model expects 615"):
         transfer(model, identity[:600], frames[:, :600])
@@ -117,11 +94,11 @@ def test_wrong_vertex_count_is_an_input_error(checkpoint, meshes):
         transfer(model, identity, frames[..., :2])
 
 
-def test_export_halves_the_weights_and_keeps_the_outputs(checkpoint, meshes, tmp_path):
-    exported = export_checkpoint(checkpoint, tmp_path / "small.pt")
-    assert exported.stat().st_size < checkpoint.stat().st_size
+def test_export_halves_the_weights_and_keeps_the_outputs(tiny_checkpoint, meshes, tmp_path):
+    exported = export_checkpoint(tiny_checkpoint, tmp_path / "small.pt")
+    assert exported.stat().st_size < tiny_checkpoint.stat().st_size
     identity, frames = meshes
-    full = transfer(load_checkpoint(checkpoint), identity, frames)
+    full = transfer(load_checkpoint(tiny_checkpoint), identity, frames)
     half = transfer(load_checkpoint(exported), identity, frames)
     error = np.linalg.norm(half - full, axis=-1)  # (T, V) metres
     # fp16 weights moved this random tiny model's vertices by up to ~7 mm, median ~0.9 mm
