@@ -74,8 +74,8 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
     return model.to(device).eval()
 
 
-def export_checkpoint(source, target, half: bool = True) -> Path:
-    """Strip a training checkpoint to what inference needs (fp16 weights by default)."""
+def export_checkpoint(source, target, half: bool = False) -> Path:
+    """Strip a training checkpoint to what inference needs (optionally fp16 weights)."""
     data = read_checkpoint(source)
     keep = (
         "method",

@@ -385,6 +385,18 @@ class Trainer:
         )
         start = time.perf_counter()
         last = min(cfg.steps, cfg.stop_at or cfg.steps)
+        try:
+            self._loop(last, bar, start)
+        except KeyboardInterrupt:
+            if self.world == 1:  # keep every finished step; resume continues exactly here
+                self.save()
+            raise
+        finally:
+            bar.close()
+        return self.metrics
+
+    def _loop(self, last: int, bar, start: float) -> None:
+        cfg = self.config
         while self.step < last:
             terms = self.train_step()
             bar.update(1)
@@ -407,8 +419,6 @@ class Trainer:
                 self.save()
             if cfg.keep_every and self.step % cfg.keep_every == 0:
                 self.save(f"step_{self.step:06d}.pt")
-        bar.close()
-        return self.metrics
 
 
 def plot_curves(log_path, png_path) -> None:

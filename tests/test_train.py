@@ -240,7 +240,12 @@ def _assert_same_records(a: list, b: list) -> None:
                 assert math.isclose(ra[key], rb[key], rel_tol=1e-6, abs_tol=1e-9), (ra["step"], key)
 
 
-def test_resume_after_an_interruption_gives_the_same_losses(tiny_corpus, tmp_path):
+@pytest.mark.parametrize(
+    "stop,saved",
+    [(KeyboardInterrupt, 4), (RuntimeError, 3)],
+    ids=["ctrl-c saves the finished steps", "a crash resumes from the last checkpoint"],
+)
+def test_resume_after_an_interruption_gives_the_same_losses(tiny_corpus, tmp_path, stop, saved):
     cfg = dict(steps=6, ckpt_every=3, keep_every=2, identity_frame=0.5)
     straight = tmp_path / "straight"
     Trainer(_config(tiny_corpus, straight, **cfg)).fit(progress=False)
@@ -250,14 +255,14 @@ def test_resume_after_an_interruption_gives_the_same_losses(tiny_corpus, tmp_pat
     step = first.train_step
 
     def interrupted():
-        if first.step == 4:  # after the checkpoint at step 3: step 4 is lost
-            raise KeyboardInterrupt
+        if first.step == 4:  # four steps done, the last checkpoint at step 3
+            raise stop
         return step()
 
     first.train_step = interrupted
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(stop):
         first.fit(progress=False)
-    assert read_checkpoint(broken / "last.pt")["step"] == 3
+    assert read_checkpoint(broken / "last.pt")["step"] == saved
     Trainer(_config(tiny_corpus, broken, **cfg)).fit(resume=True, progress=False)
 
     a, b = _losses(straight), _losses(broken)

@@ -94,8 +94,15 @@ def test_wrong_vertex_count_is_an_input_error(tiny_checkpoint, meshes):
         transfer(model, identity, frames[..., :2])
 
 
+def test_export_keeps_the_outputs_exactly(tiny_checkpoint, meshes, tmp_path):
+    exported = export_checkpoint(tiny_checkpoint, tmp_path / "exported.pt")
+    identity, frames = meshes
+    full = transfer(load_checkpoint(tiny_checkpoint), identity, frames)
+    np.testing.assert_array_equal(transfer(load_checkpoint(exported), identity, frames), full)
+
+
 def test_export_halves_the_weights_and_keeps_the_outputs(tiny_checkpoint, meshes, tmp_path):
-    exported = export_checkpoint(tiny_checkpoint, tmp_path / "small.pt")
+    exported = export_checkpoint(tiny_checkpoint, tmp_path / "small.pt", half=True)
     assert exported.stat().st_size < tiny_checkpoint.stat().st_size
     identity, frames = meshes
     full = transfer(load_checkpoint(tiny_checkpoint), identity, frames)

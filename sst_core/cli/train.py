@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -40,7 +41,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--export",
         metavar="PATH",
-        help="do not train: write OUT/last.pt stripped for inference (fp16 weights) to PATH",
+        help="do not train: write OUT/last.pt stripped for inference to PATH",
     )
     return p
 
@@ -55,7 +56,12 @@ def config_from_args(args) -> TrainConfig:
     return config
 
 
+def _stop(signum, frame):
+    raise KeyboardInterrupt  # a kill saves like Ctrl-C does
+
+
 def _main(argv) -> int:
+    signal.signal(signal.SIGTERM, _stop)
     args = parser().parse_args(argv)
     if args.export:
         path = export_checkpoint(Path(args.out) / "last.pt", args.export)
