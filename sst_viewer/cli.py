@@ -51,7 +51,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--gt", type=Path, help="folder of ground-truth frames (heatmap = error)")
     p.add_argument("--checkpoint", type=Path, help="model checkpoint (default: the shipped one)")
     p.add_argument("--clim", type=_positive(float), help="heatmap range top in mm "
-                   "(default: 99th percentile over the sequence, rounded up to 5 mm)")
+                   "(default: 99th percentile over the sequence, rounded up)")
     p.add_argument("--fps", type=_positive(int), default=30, help="playback rate (default 30)")
     p.add_argument("--demo", action="store_true", help="the embedded example, built once")
     p.add_argument("--offscreen", action="store_true", help="write files instead of a window")

@@ -6,7 +6,7 @@ such so the two are never confused.
 
 The colour range is fixed for the whole sequence so that colours compare across frames.
 Its default (:func:`default_clim`) is the 99th percentile of the field over every frame and
-vertex, rounded up to a multiple of 5 mm: robust to a few outlier vertices, which show in
+vertex, rounded up to a round number: robust to a few outlier vertices, which show in
 :data:`ABOVE_COLOR`.  Pass ``clim`` (``--clim``) to compare sequences or methods on one scale.
 """
 
@@ -60,7 +60,10 @@ class Heatmap:
 
 
 def default_clim(values_mm: np.ndarray) -> float:
-    """The sequence's colour range: 99th percentile rounded up to a multiple of 5 mm.
+    """The sequence's colour range: the 99th percentile rounded up to a round number.
+
+    The top is a multiple of ``5 * 10**k`` mm (15, 100, 400, ...), so that the colour bar's
+    five intervals fall on whole millimetres.
 
     Parameters
     ----------
@@ -78,7 +81,10 @@ def default_clim(values_mm: np.ndarray) -> float:
     15.0
     """
     top = float(np.percentile(values_mm, CLIM_PERCENTILE)) if values_mm.size else 0.0
-    return max(CLIM_STEP_MM, CLIM_STEP_MM * math.ceil(top / CLIM_STEP_MM))
+    if top <= CLIM_STEP_MM:
+        return CLIM_STEP_MM
+    step = CLIM_STEP_MM * 10 ** math.floor(math.log10(top / CLIM_STEP_MM))
+    return step * math.ceil(top / step)
 
 
 def build_heatmap(

@@ -67,6 +67,7 @@ def test_default_clim_is_rounded_99th_percentile():
     assert default_clim(values) == 100.0  # 99th percentile 99 -> 100
     assert default_clim(np.array([0.0, 0.1])) == 5.0  # at least one step
     assert default_clim(np.full(10, 12.0)) == 15.0
+    assert default_clim(np.full(10, 391.0)) == 400.0  # ticks 0, 80, 160, ... not 0, 79, ...
 
 
 def test_heatmap_values_and_stats_match_naive_loop():
