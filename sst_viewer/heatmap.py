@@ -62,8 +62,8 @@ class Heatmap:
 def default_clim(values_mm: np.ndarray) -> float:
     """The sequence's colour range: the 99th percentile rounded up to a round number.
 
-    The top is a multiple of ``5 * 10**k`` mm (15, 100, 400, ...), so that the colour bar's
-    five intervals fall on whole millimetres.
+    The top is a multiple of 5 mm, and of 50 mm above 100 mm (15, 55, 400, ...), so that
+    the colour bar's five intervals fall on whole millimetres.
 
     Parameters
     ----------
@@ -83,7 +83,7 @@ def default_clim(values_mm: np.ndarray) -> float:
     top = float(np.percentile(values_mm, CLIM_PERCENTILE)) if values_mm.size else 0.0
     if top <= CLIM_STEP_MM:
         return CLIM_STEP_MM
-    step = CLIM_STEP_MM * 10 ** math.floor(math.log10(top / CLIM_STEP_MM))
+    step = max(CLIM_STEP_MM, 10 ** math.floor(math.log10(top)) / 2)
     return step * math.ceil(top / step)
 
 

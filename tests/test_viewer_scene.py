@@ -122,8 +122,11 @@ def test_real_key_events_move_the_frame(explorer):
     _press(explorer, "Home")
     _press(explorer, "Left")
     assert explorer.state.frame == 0
+    start_fps = explorer.state.fps
     _press(explorer, "bracketright")
-    assert explorer.state.fps == 30
+    assert explorer.state.fps > start_fps
+    _press(explorer, "bracketleft")
+    assert explorer.state.fps == start_fps
     _press(explorer, "l")
     assert explorer.state.loop is False
     _press(explorer, "space")
