@@ -398,14 +398,20 @@ class Corpus:
             identity = self.neutral(target)
         return Triplets(posed[:batch], identity, posed[batch:], source, target, motion, frame)
 
-    def eval_triplets(self, split: str, mmap: bool = True) -> Triplets:
-        """The fixed evaluation triplets of a split, memory-mapped."""
+    def eval_triplets(self, split: str, count: int | None = None) -> Triplets:
+        """The fixed evaluation triplets of a split (the first ``count``, or all).
+
+        The mesh arrays are memory-mapped, so only the rows asked for are read.
+        """
         folder = self.path / "eval" / split
         if not folder.exists():
             raise KeyError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
-        mode = "r" if mmap else None
-        arrays = {
-            k: np.load(folder / f"{k}.npy", mmap_mode=mode) for k in ("pose", "identity", "gt")
+        rows = slice(None, count)
+        meshes = {
+            k: torch.from_numpy(np.array(np.load(folder / f"{k}.npy", mmap_mode="r")[rows]))
+            for k in ("pose", "identity", "gt")
         }
-        index = {k: np.load(folder / f"{k}.npy") for k in ("source", "target", "motion", "frame")}
-        return Triplets(**{k: torch.from_numpy(np.array(v)) for k, v in arrays.items()}, **index)
+        index = {
+            k: np.load(folder / f"{k}.npy")[rows] for k in ("source", "target", "motion", "frame")
+        }
+        return Triplets(**meshes, **index)

@@ -261,18 +261,16 @@ class Trainer:
         self.generator.eval()
         report = {}
         for split in VAL_SPLITS:
-            t = self.corpus.eval_triplets(split)
-            k = self.config.val_triplets
+            t = self.corpus.eval_triplets(split, self.config.val_triplets)
             preds = torch.cat(
                 [
                     self.generator(
-                        t.pose[i : min(i + 4, k)].to(self.device),
-                        t.identity[i : min(i + 4, k)].to(self.device),
+                        t.pose[i : i + 4].to(self.device), t.identity[i : i + 4].to(self.device)
                     ).cpu()
-                    for i in range(0, k, 4)
+                    for i in range(0, len(t.pose), 4)
                 ]
             )
-            gt, pose = t.gt[:k], t.pose[:k]
+            gt, pose = t.gt, t.pose
             report[split] = {
                 "rmse_m": float(rmse(preds, gt).mean()),
                 "hausdorff_m": float(hausdorff_batch(preds, gt).mean()),

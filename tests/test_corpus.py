@@ -89,9 +89,15 @@ def test_training_triplets(tiny_corpus):
     assert float((framed.identity - neutral).norm(dim=-1).max()) > 0.01
 
 
-def test_eval_triplets_are_memory_mapped(tiny_corpus):
+def test_eval_triplets_read_only_the_rows_asked_for(tiny_corpus):
     pose = np.load(tiny_corpus / "eval/train/pose.npy", mmap_mode="r")
     assert isinstance(pose, np.memmap) and pose.shape == (8, 615, 3)
+    corpus = Corpus(tiny_corpus)
+    first = corpus.eval_triplets("train", 3)
+    every = corpus.eval_triplets("train")
+    assert first.pose.shape == (3, 615, 3) and len(first.target) == 3
+    assert every.pose.shape == (8, 615, 3)
+    assert torch.equal(first.gt, every.gt[:3])
 
 
 def test_resume_keeps_finished_parts(tmp_path, monkeypatch):
