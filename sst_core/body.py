@@ -260,11 +260,11 @@ class BodyModel:
         self.faces_t = self.model.get_triangular_faces().to(torch.int64)  # (F, 3)
         self.bone_labels = list(self.model.bone_labels)
         self.n_vertices = TOPOLOGIES[topology]
+        # strides are relative to the reference body (every phenotype 0.5), whose own
+        # stride, computed here with a provisional height of 1, is not used
         self.reference_root_height = 1.0
         reference = self.rest_shape([Identity("reference", {})])
-        self.reference_root_height = float(
-            reference.bone_poses[0, 0, 2, 3] + reference.floor_shift[0]
-        )
+        self.reference_root_height = float(reference.stride[0])
 
     @property
     def faces(self) -> np.ndarray:
