@@ -115,6 +115,13 @@ class RestShape:
     floor_shift: torch.Tensor  # (B,)
     stride: torch.Tensor  # (B,)
 
+    def take(self, indices) -> "RestShape":
+        """The rest shapes of some identities of the batch, in the given order."""
+        idx = torch.as_tensor(indices, dtype=torch.int64)
+        return RestShape(
+            self.vertices[idx], self.bone_poses[idx], self.floor_shift[idx], self.stride[idx]
+        )
+
 
 def _say_first_build(topology: str) -> None:
     cache = Path.home() / ".cache" / "anny"

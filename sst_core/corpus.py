@@ -295,7 +295,10 @@ class Corpus:
         rest = {
             k: torch.from_numpy(np.load(self.path / f"identities/{k}.npy")) for k in REST_ARRAYS
         }
-        self._rest = rest
+        self._neutral = rest.pop("neutral")  # (N, V, 3)
+        self._shapes = RestShape(  # every identity, in manifest order
+            rest["rest_vertices"], rest["bone_poses"], rest["floor_shift"], rest["stride"]
+        )
         self._motion_cache = {}
 
     @property
@@ -329,17 +332,11 @@ class Corpus:
 
     def rest_shape(self, indices) -> RestShape:
         """Stored rest shapes of identities, batched."""
-        idx = torch.as_tensor(np.asarray(indices), dtype=torch.int64)
-        return RestShape(
-            vertices=self._rest["rest_vertices"][idx],
-            bone_poses=self._rest["bone_poses"][idx],
-            floor_shift=self._rest["floor_shift"][idx],
-            stride=self._rest["stride"][idx],
-        )
+        return self._shapes.take(np.asarray(indices))
 
     def neutral(self, indices) -> torch.Tensor:
         """Identities in the neutral pose, ``(B, V, 3)``."""
-        return self._rest["neutral"][torch.as_tensor(np.asarray(indices), dtype=torch.int64)]
+        return self._neutral[torch.as_tensor(np.asarray(indices), dtype=torch.int64)]
 
     def pose_frames(self, identities, motions, frames) -> torch.Tensor:
         """Identities posed at motion frames (one each), ``(B, V, 3)``."""

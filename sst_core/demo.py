@@ -94,25 +94,15 @@ def export_example(
     rest = body.rest_shape([src, tgt])
     rot = torch.tensor(clip.rotvecs[:count])
     trans = torch.tensor(clip.translation[:count])
-    seq = body.pose(_take(rest, 0), rot, trans).numpy()  # (T, V, 3)
-    gt = body.pose(_take(rest, 1), rot, trans).numpy()  # (T, V, 3)
-    identity = body.pose(_take(rest, 1), *body.neutral_pose(1)).numpy()[0]  # (V, 3)
+    seq = body.pose(rest.take([0]), rot, trans).numpy()  # (T, V, 3)
+    gt = body.pose(rest.take([1]), rot, trans).numpy()  # (T, V, 3)
+    identity = body.pose(rest.take([1]), *body.neutral_pose(1)).numpy()[0]  # (V, 3)
     with atomic_folder(out, force=force) as staging:
         write_mesh(staging / "identity.ply", identity, body.faces)
         for t in range(count):
             write_mesh(staging / "seq" / f"frame_{t:04d}.ply", seq[t], body.faces)
             write_mesh(staging / "gt" / f"frame_{t:04d}.ply", gt[t], body.faces)
     return DemoPaths.of(out)
-
-
-def _take(rest, index: int):
-    return dataclasses.replace(
-        rest,
-        vertices=rest.vertices[index : index + 1],
-        bone_poses=rest.bone_poses[index : index + 1],
-        floor_shift=rest.floor_shift[index : index + 1],
-        stride=rest.stride[index : index + 1],
-    )
 
 
 def demo_cache_dir() -> Path:

@@ -1,4 +1,4 @@
-"""The corpus's characters: training identities, unseen validation ones, detailed ones.
+"""The corpus"s characters: training identities, unseen validation ones, detailed ones.
 
 Training identities are a Latin-hypercube sample of the phenotype space (deterministic
 from a seed). Validation identities are hand-placed at the extremes of that space, each
@@ -14,7 +14,7 @@ import numpy as np
 from sst_core.body import PHENOTYPE_KEYS, Garment, Identity
 
 # Where training samples each phenotype; "age" 0.5 is a young adult, 1.0 an old one,
-# ~0.38 a teenager (anny's age anchors are baby, child, young, old).
+# ~0.38 a teenager (anny"s age anchors are baby, child, young, old).
 TRAIN_RANGES = {
     "gender": (0.0, 1.0),
     "age": (0.40, 1.0),
@@ -24,164 +24,59 @@ TRAIN_RANGES = {
     "proportions": (0.15, 0.85),
 }
 
+
+def phenotype(gender, age, muscle, weight, height, proportions) -> dict:
+    """A phenotype dict from its six values, in :data:`PHENOTYPE_KEYS` order."""
+    return dict(zip(PHENOTYPE_KEYS, (gender, age, muscle, weight, height, proportions)))
+
+
 VALIDATION_IDENTITIES = (
-    Identity(
-        "val_heavy",
-        {
-            "gender": 0.35,
-            "age": 0.6,
-            "muscle": 0.35,
-            "weight": 1.0,
-            "height": 0.5,
-            "proportions": 0.45,
-        },
-    ),
-    Identity(
-        "val_thin",
-        {
-            "gender": 0.7,
-            "age": 0.5,
-            "muscle": 0.3,
-            "weight": 0.0,
-            "height": 0.6,
-            "proportions": 0.55,
-        },
-    ),
-    Identity(
-        "val_muscular",
-        {
-            "gender": 0.95,
-            "age": 0.55,
-            "muscle": 1.0,
-            "weight": 0.65,
-            "height": 0.65,
-            "proportions": 0.5,
-        },
-    ),
-    Identity(
-        "val_short",
-        {
-            "gender": 0.3,
-            "age": 0.65,
-            "muscle": 0.5,
-            "weight": 0.55,
-            "height": 0.03,
-            "proportions": 0.4,
-        },
-    ),
-    Identity(
-        "val_tall",
-        {
-            "gender": 0.8,
-            "age": 0.5,
-            "muscle": 0.55,
-            "weight": 0.4,
-            "height": 0.97,
-            "proportions": 0.6,
-        },
-    ),
-    Identity(
-        "val_female",
-        {
-            "gender": 0.0,
-            "age": 0.5,
-            "muscle": 0.45,
-            "weight": 0.5,
-            "height": 0.45,
-            "proportions": 0.5,
-        },
-    ),
-    Identity(
-        "val_male",
-        {
-            "gender": 1.0,
-            "age": 0.52,
-            "muscle": 0.6,
-            "weight": 0.5,
-            "height": 0.55,
-            "proportions": 0.5,
-        },
-    ),
-    Identity(
-        "val_older",
-        {
-            "gender": 0.6,
-            "age": 1.0,
-            "muscle": 0.3,
-            "weight": 0.6,
-            "height": 0.4,
-            "proportions": 0.45,
-        },
-    ),
-    Identity(
-        "val_teen",
-        {
-            "gender": 0.45,
-            "age": 0.38,
-            "muscle": 0.4,
-            "weight": 0.35,
-            "height": 0.5,
-            "proportions": 0.5,
-        },
-    ),
+    Identity("val_heavy", phenotype(0.35, 0.6, 0.35, 1.0, 0.5, 0.45)),
+    Identity("val_thin", phenotype(0.7, 0.5, 0.3, 0.0, 0.6, 0.55)),
+    Identity("val_muscular", phenotype(0.95, 0.55, 1.0, 0.65, 0.65, 0.5)),
+    Identity("val_short", phenotype(0.3, 0.65, 0.5, 0.55, 0.03, 0.4)),
+    Identity("val_tall", phenotype(0.8, 0.5, 0.55, 0.4, 0.97, 0.6)),
+    Identity("val_female", phenotype(0.0, 0.5, 0.45, 0.5, 0.45, 0.5)),
+    Identity("val_male", phenotype(1.0, 0.52, 0.6, 0.5, 0.55, 0.5)),
+    Identity("val_older", phenotype(0.6, 1.0, 0.3, 0.6, 0.4, 0.45)),
+    Identity("val_teen", phenotype(0.45, 0.38, 0.4, 0.35, 0.5, 0.5)),
 )
 
 DETAIL_IDENTITIES = (
     Identity(
         "detail_hoodie_backpack",
-        {
-            "gender": 0.8,
-            "age": 0.5,
-            "muscle": 0.5,
-            "weight": 0.6,
-            "height": 0.6,
-            "proportions": 0.5,
-        },
+        phenotype(0.8, 0.5, 0.5, 0.6, 0.6, 0.5),
         local_changes={"stomach-pregnant-incr": 0.4, "measure-neck-circ-incr": 0.5},
-        garments=(Garment("hood", 0.05), Garment("backpack", 0.09), Garment("shirt", 0.02)),
+        garments=(
+            Garment("hood", 0.05),
+            Garment("backpack", 0.09),
+            Garment("shirt", 0.02),
+        ),
     ),
     Identity(
         "detail_skirt",
-        {
-            "gender": 0.1,
-            "age": 0.55,
-            "muscle": 0.4,
-            "weight": 0.45,
-            "height": 0.45,
-            "proportions": 0.6,
-        },
+        phenotype(0.1, 0.55, 0.4, 0.45, 0.45, 0.6),
         local_changes={"hip-scale-horiz-incr": 0.5, "buttocks-volume-incr": 0.6},
         garments=(Garment("skirt", 0.07),),
     ),
     Identity(
         "detail_loose_shirt",
-        {
-            "gender": 0.6,
-            "age": 0.7,
-            "muscle": 0.3,
-            "weight": 0.75,
-            "height": 0.35,
-            "proportions": 0.4,
-        },
+        phenotype(0.6, 0.7, 0.3, 0.75, 0.35, 0.4),
         local_changes={"measure-upperarm-circ-incr": 0.6, "torso-scale-horiz-incr": 0.4},
         garments=(Garment("shirt", 0.035),),
     ),
     Identity(
         "detail_long_legs",
-        {
-            "gender": 0.4,
-            "age": 0.45,
-            "muscle": 0.6,
-            "weight": 0.3,
-            "height": 0.7,
-            "proportions": 0.7,
-        },
+        phenotype(0.4, 0.45, 0.6, 0.3, 0.7, 0.7),
         local_changes={
             "upperlegs-height-incr": 0.7,
             "lowerlegs-height-incr": 0.5,
             "head-scale-vert-incr": -0.4,
         },
-        garments=(Garment("shirt", 0.02), Garment("backpack", 0.06)),
+        garments=(
+            Garment("shirt", 0.02),
+            Garment("backpack", 0.06),
+        ),
     ),
 )
 

@@ -24,7 +24,8 @@ import torch
 from tqdm import tqdm
 
 from sst_core.checkpoint import read_checkpoint, save_checkpoint
-from sst_core.corpus import Corpus, Triplets
+from sst_core.corpus import SPLITS, Corpus, Triplets
+from sst_core.evaluate import predict
 from sst_core.geometry import mesh_edges
 from sst_core.losses import (
     LossWeights,
@@ -38,7 +39,6 @@ from sst_core.metrics import hausdorff_batch, rmse
 from sst_core.model import PRESETS, Discriminator, build_generator, centre_xy
 
 CM2 = 1e4  # m² -> cm²
-VAL_SPLITS = ("train", "val_unseen_identity", "val_unseen_motion", "val_unseen_both", "detail")
 
 
 @dataclasses.dataclass
@@ -246,7 +246,8 @@ class Trainer:
         if cfg.discriminator:
             with autocast:
                 real = self.d(batch.gt - centre_xy(batch.gt))
-                fake = self.d(pred.detach() - centre_xy(pred.detach()))
+                fake_input = pred.detach()
+                fake = self.d(fake_input - centre_xy(fake_input))
                 terms["disc"] = discriminator_loss(real.float(), fake.float())
             self.d_opt.zero_grad(set_to_none=True)
             terms["disc"].backward()
@@ -260,16 +261,9 @@ class Trainer:
         """RMSE and Hausdorff (metres) on each split's first evaluation triplets."""
         self.generator.eval()
         report = {}
-        for split in VAL_SPLITS:
+        for split in SPLITS:
             t = self.corpus.eval_triplets(split, self.config.val_triplets)
-            preds = torch.cat(
-                [
-                    self.generator(
-                        t.pose[i : i + 4].to(self.device), t.identity[i : i + 4].to(self.device)
-                    ).cpu()
-                    for i in range(0, len(t.pose), 4)
-                ]
-            )
+            preds, _ = predict(self.generator, t, batch_size=4, device=self.device)
             gt, pose = t.gt, t.pose
             report[split] = {
                 "rmse_m": float(rmse(preds, gt).mean()),
