@@ -46,7 +46,7 @@ def demo_data(checkpoint) -> tuple:
     paths = ensure_demo()
     inputs = load_inputs(paths.identity, paths.seq, paths.gt)
     model = load_model(checkpoint)
-    output = run_transfer(inputs, model_transfer_fn(model), model.fingerprint)
+    output = run_transfer(inputs, model_transfer_fn(model, inputs.faces), model.fingerprint)
     return ViewerData.from_inputs(inputs, output), paths
 
 

@@ -1,4 +1,4 @@
-"""Baselines of the paper's Table 1: Neural Pose Transfer, its max-pool variant, copy input.
+"""Baselines of the paper's Table 1: NPT, its max-pool variant, the absolute output, copy input.
 
 Neural Pose Transfer (NPT; Wang et al., CVPR 2020) runs the other way round from the
 paper's network: it deforms the *identity* mesh into the pose, predicting coordinates
@@ -20,9 +20,10 @@ the first decoder width is ``encoder[-1] + 3`` and the later ones shrink with th
 preset's decoder widths, floored as NPT's ``//2``, ``//4`` are (paper preset: 1027, 513,
 256).
 
-Inputs are centred on their horizontal bounding-box centre (:func:`~sst_core.model.centre_xy`,
-z kept); the predicted coordinates are relative to the posed mesh's centre and are put
-back there.
+Inputs are the same canonical frames as the proposed network's (:mod:`sst_core.frames`:
+centroid at the origin, heading turned), so NPT's ``2 * tanh`` output covers 2 m on
+either side of the posed mesh's centroid, enough for the tallest body; the predicted
+coordinates are in the pose's canonical frame.
 """
 
 from __future__ import annotations
@@ -30,14 +31,14 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sst_core.model import GENERATORS, AdaptiveResBlock, ModelConfig, centre_xy
+from sst_core.model import GENERATORS, AdaptiveResBlock, Generator, ModelConfig
 
 NPT_SCALE = 2.0  # NPT's output is 2 * tanh(.), metres
 
 
 def npt_widths(config: ModelConfig) -> tuple:
     """Decoder stage widths of NPT at a preset's size (paper preset: 1027, 513, 256)."""
-    first = config.encoder[-1] + 3
+    first = config.encoder[-1] + config.in_channels
     return tuple(first * d // config.decoder[0] for d in config.decoder)
 
 
@@ -66,67 +67,78 @@ class NeuralPoseTransfer(nn.Module):
         super().__init__()
         self.config = config
         self.max_pool = max_pool
-        widths = (3, *config.encoder)
+        # the max-pool variant reads the pose only through a global code, so the trainer
+        # gives it the whole posed mesh (in any order) and a vertex subset of the identity
+        self.pools_pose = max_pool
+        widths = (config.in_channels, *config.encoder)
         self.encoder = nn.ModuleList(nn.Conv1d(a, b, 1) for a, b in zip(widths, widths[1:]))
         self.encoder_norms = nn.ModuleList(nn.InstanceNorm1d(b) for b in config.encoder)
-        stages = (config.encoder[-1] + 3, *npt_widths(config))
+        stages = (config.encoder[-1] + config.in_channels, *npt_widths(config))
         self.stage_convs = nn.ModuleList(nn.Conv1d(a, b, 1) for a, b in zip(stages, stages[1:]))
-        self.blocks = nn.ModuleList(AdaptiveResBlock(b) for b in stages[1:])
+        self.blocks = nn.ModuleList(AdaptiveResBlock(b, config.in_channels) for b in stages[1:])
         if max_pool:
             for norm in (self.blocks[0].norm1, self.blocks[0].norm2, self.blocks[0].norm_s):
                 norm.norm = nn.Identity()  # no parameters: state dicts stay alike
         self.head = nn.Conv1d(stages[-1], 3, 1)
 
     def features(self, pose: torch.Tensor) -> torch.Tensor:
-        """Encoder features of centred posed vertices ``(B, V, 3)`` -> ``(B, C, V)``."""
+        """Encoder features of canonical posed vertices ``(B, V, C_in)`` -> ``(B, C, V)``."""
         x = pose.transpose(1, 2)
         for conv, norm in zip(self.encoder, self.encoder_norms):
             x = torch.relu(norm(conv(x)))
         if self.max_pool:
-            x = x.amax(dim=2, keepdim=True).expand(-1, -1, x.shape[2])  # (B, C, V)
+            x = x.amax(dim=2, keepdim=True)  # (B, C, 1): one code, repeated per vertex
         return x
 
     def style(self, identity: torch.Tensor) -> list:
-        """A centred identity ``(B, V, 3)`` -> every block's modulation, then its xyz.
+        """A canonical identity ``(B, V, C_in)`` -> every block's modulation, then itself.
 
         Returns
         -------
         list
-            ``[modulation of block 1, 2, 3, identity (B, 3, V)]``; compute once per
+            ``[modulation of block 1, 2, 3, identity (B, C_in, V)]``; compute once per
             sequence and pass to :meth:`deform`.
         """
-        identity = identity.transpose(1, 2)  # (B, 3, V)
+        identity = identity.transpose(1, 2)  # (B, C_in, V)
         return [*(block.modulation(identity) for block in self.blocks), identity]
 
-    def deform(
-        self, pose: torch.Tensor, style: list, pose_centre: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """The identity of ``style`` in the pose of ``pose (B, V, 3)``; returns ``(B, V, 3)``.
+    def deform(self, pose: torch.Tensor, style: list) -> torch.Tensor:
+        """The identity of ``style`` in the pose of ``pose (B, V, C_in)``; ``(B, V', 3)``.
 
-        A :meth:`style` of batch 1 broadcasts over the poses.
+        A :meth:`style` of batch 1 broadcasts over the poses. The output is in the pose's
+        canonical frame and in the identity's vertex order (``V'`` of the identity; the
+        max-pool variant accepts a pose with another vertex count or order).
         """
-        pose_centre = centre_xy(pose) if pose_centre is None else pose_centre
         *modulations, identity = style
-        features = self.features(pose - pose_centre)  # (B, C, V)
-        x = torch.cat([features, identity.expand(features.shape[0], -1, -1)], dim=1)
+        features = self.features(pose)  # (B, C, V), or (B, C, 1) pooled
+        batch = max(features.shape[0], identity.shape[0])
+        features = features.expand(batch, -1, identity.shape[2])
+        x = torch.cat([features, identity.expand(batch, -1, -1)], dim=1)
         for conv, block, modulation in zip(self.stage_convs, self.blocks, modulations):
             x = block(conv(x), modulation)
-        return NPT_SCALE * torch.tanh(self.head(x)).transpose(1, 2) + pose_centre
+        return NPT_SCALE * torch.tanh(self.head(x)).transpose(1, 2)
 
-    def forward(
-        self,
-        pose: torch.Tensor,
-        identity: torch.Tensor,
-        pose_centre: torch.Tensor | None = None,
-        identity_centre: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        """``pose (B, V, 3)`` and ``identity (B, V, 3)`` -> the identity posed, ``(B, V, 3)``.
+    def forward(self, pose: torch.Tensor, identity: torch.Tensor) -> torch.Tensor:
+        """Canonical ``pose`` and ``identity (B, V, C_in)`` -> the identity posed, ``(B, V, 3)``."""
+        return self.deform(pose, self.style(identity))
 
-        The centres (``(B, 1, 3)``) default to those of the given vertices; pass the whole
-        meshes' centres when the inputs are vertex subsets.
-        """
-        identity_centre = centre_xy(identity) if identity_centre is None else identity_centre
-        return self.deform(pose, self.style(identity - identity_centre), pose_centre)
+
+class AbsoluteOutput(Generator):
+    """The proposed network with the authors' absolute output, to measure the residual's head start.
+
+    The authors' public code outputs ``2 * tanh(decoder)`` as coordinates, not an offset
+    of the posed input, and initialises the head like any other layer; this is that
+    form, in the same canonical frame (:class:`~sst_core.model.Generator` otherwise).
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__(config)
+        self.head.reset_parameters()  # no zero head: it does not start at the copy
+
+    def deform(self, pose: torch.Tensor, style: list) -> torch.Tensor:
+        """Coordinates ``NPT_SCALE * tanh(decoder)`` in the pose's canonical frame."""
+        offsets = self.offsets(self.features(pose), style)  # output_scale * tanh(...)
+        return (NPT_SCALE / self.config.output_scale) * offsets
 
 
 class NeuralPoseTransferMaxPool(NeuralPoseTransfer):
@@ -143,25 +155,25 @@ class CopyInput(nn.Module):
     parameters (:mod:`sst_core.transfer`) works for it too.
     """
 
-    def __init__(self, config: ModelConfig | None = None):
+    pools_pose = False
+
+    def __init__(self, config: ModelConfig = ModelConfig()):
         super().__init__()
         self.config = config
         self.anchor = nn.Parameter(torch.empty(0), requires_grad=False)
 
     def style(self, identity: torch.Tensor) -> list:
-        """``[((identity (B, 3, V),),)]``: shaped like a generator's style, unused."""
-        return [((identity.transpose(1, 2),),)]
+        """Nothing: the copy does not look at the identity."""
+        return []
 
-    def deform(
-        self, pose: torch.Tensor, style: list, pose_centre: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """``pose (B, V, 3)`` itself."""
-        return pose
+    def deform(self, pose: torch.Tensor, style: list) -> torch.Tensor:
+        """The coordinates of ``pose (B, V, C_in)`` themselves, ``(B, V, 3)``."""
+        return pose[..., :3]
 
-    def forward(self, pose, identity, pose_centre=None, identity_centre=None) -> torch.Tensor:
-        """``pose (B, V, 3)`` itself."""
-        return pose
+    def forward(self, pose: torch.Tensor, identity: torch.Tensor) -> torch.Tensor:
+        """The coordinates of ``pose (B, V, C_in)`` themselves, ``(B, V, 3)``."""
+        return pose[..., :3]
 
 
 GENERATORS.update(npt=NeuralPoseTransfer, npt_maxpool=NeuralPoseTransferMaxPool,
-                  copy_input=CopyInput)  # fmt: skip
+                  copy_input=CopyInput, sst_absolute=AbsoluteOutput)  # fmt: skip

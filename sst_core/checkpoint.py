@@ -8,7 +8,7 @@ A checkpoint is a ``torch.save`` dict::
     train_config    TrainConfig as a dict (empty for exported models)
     topology        body-model topology id
     n_vertices      vertices the model was trained on (template)
-    normalisation   how inputs are centred (documentation for other tools)
+    normalisation   how inputs are framed (documentation for other tools)
     step            optimisation steps done
     corpus          {"seed", "digest"} of the corpus trained on
     metrics         last validation metrics
@@ -28,8 +28,11 @@ from sst_core.errors import InputError
 from sst_core.io import atomic_write_bytes
 from sst_core.model import Generator, ModelConfig, build_generator
 
-FORMAT = 1
-NORMALISATION = "inputs centred on their horizontal bounding-box centre; z kept (floor z=0)"
+FORMAT = 2  # 1: inputs centred on the horizontal bounding box, z above the floor
+NORMALISATION = (
+    "canonical frames (sst_core.frames): identity and pose centred on their centroids, "
+    "identity turned to its principal heading, pose turned onto the identity"
+)
 
 
 def save_checkpoint(path, payload: dict) -> Path:

@@ -16,8 +16,10 @@ Every file is written atomically; a build that is interrupted keeps what it fini
 (``build_state.json``) and resumes there. The same seed gives the same bytes.
 
 A triplet is (pose mesh: identity *a* in motion *m* at frame *t*; identity mesh:
-identity *b* in the neutral pose, or in a random frame when asked; ground truth: *b* in
-*m* at *t*).
+identity *b* in the neutral pose, or in a frame of another motion; ground truth: *b* in
+*m* at *t*). Motions are the keyframed library and random clips
+(:mod:`sst_core.motions.random_poses`): ``random`` ones for training, ``random_val`` ones,
+from a seed never used in training, for the ``val_random_pose`` split.
 """
 
 from __future__ import annotations
@@ -37,9 +39,18 @@ from sst_core.body import DEFAULT_TOPOLOGY, BodyModel, Identity, RestShape, get_
 from sst_core.identities import DETAIL_IDENTITIES, VALIDATION_IDENTITIES, training_identities
 from sst_core.io import atomic_write_bytes
 
-FORMAT_VERSION = 1
-SPLITS = ("train", "val_unseen_identity", "val_unseen_motion", "val_unseen_both", "detail")
+FORMAT_VERSION = 2
+SPLITS = (
+    "train",
+    "val_unseen_identity",
+    "val_unseen_motion",
+    "val_unseen_both",
+    "detail",
+    "val_random_pose",
+    "val_posed_identity",
+)
 REST_ARRAYS = ("rest_vertices", "bone_poses", "floor_shift", "stride", "neutral")
+INDEX_ARRAYS = ("source", "target", "motion", "frame", "identity_motion", "identity_frame")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +89,9 @@ class Triplets:
         Target identity in the source's pose, ``(B, V, 3)``.
     source, target, motion, frame : np.ndarray
         Indices into the manifest's identities and motions, and frame numbers, ``(B,)``.
+    identity_motion, identity_frame : np.ndarray
+        The motion and frame the identity mesh is posed in, ``-1`` for the neutral pose,
+        ``(B,)``.
     """
 
     pose: torch.Tensor  # (B, V, 3)
@@ -87,6 +101,8 @@ class Triplets:
     target: np.ndarray  # (B,)
     motion: np.ndarray  # (B,)
     frame: np.ndarray  # (B,)
+    identity_motion: np.ndarray  # (B,)
+    identity_frame: np.ndarray  # (B,)
 
 
 def all_identities(config: CorpusConfig) -> list:
@@ -104,14 +120,18 @@ def split_definition(split: str) -> tuple:
     Returns
     -------
     tuple
-        ``(source identity split, target identity split, motion splits)``.
+        ``(source identity split, target identity split, motion splits, identity pose)``;
+        the last is the motion splits the identity mesh is posed from, or ``None`` for
+        the neutral pose.
     """
     table = {
-        "train": ("train", "train", ("train",)),
-        "val_unseen_identity": ("train", "val", ("train",)),
-        "val_unseen_motion": ("train", "train", ("heldout",)),
-        "val_unseen_both": ("train", "val", ("heldout",)),
-        "detail": ("train", "detail", ("train", "heldout")),
+        "train": ("train", "train", ("train", "random"), None),
+        "val_unseen_identity": ("train", "val", ("train",), None),
+        "val_unseen_motion": ("train", "train", ("heldout",), None),
+        "val_unseen_both": ("train", "val", ("heldout",), None),
+        "detail": ("train", "detail", ("train", "heldout"), None),
+        "val_random_pose": ("train", "val", ("random_val",), None),
+        "val_posed_identity": ("train", "val", ("train",), ("heldout",)),
     }
     if split not in table:
         raise KeyError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
@@ -152,7 +172,7 @@ class _Builder:
     def __init__(self, out: Path, config: CorpusConfig):
         self.out = Path(out)
         self.config = config
-        self.motion_names = motion_library.motion_names()
+        self.motion_names = motion_library.all_motion_names()
         self.digest = _config_digest(config, self.motion_names)
         self.state_path = self.out / "build_state.json"
         self.state = self._read_state()
@@ -225,7 +245,7 @@ def build_corpus(out, config: CorpusConfig = CorpusConfig(), progress: bool = Tr
             batch = reader.sample(split, config.eval_triplets, rng)
             for key in ("pose", "identity", "gt"):
                 builder.write(f"eval/{split}/{key}.npy", _npy_bytes(getattr(batch, key).numpy()))
-            for key in ("source", "target", "motion", "frame"):
+            for key in INDEX_ARRAYS:
                 builder.write(
                     f"eval/{split}/{key}.npy", _npy_bytes(getattr(batch, key).astype(np.int64))
                 )
@@ -257,7 +277,8 @@ def _manifest(builder: _Builder, identities: list) -> dict:
         "identities": [dict(i.to_dict(), split=s) for i, s in identities],
         "motions": [motion_entry(m) for m in motions],
         "splits": {
-            s: dict(zip(("source", "target", "motions"), split_definition(s))) for s in SPLITS
+            s: dict(zip(("source", "target", "motions", "identity_pose"), split_definition(s)))
+            for s in SPLITS
         },
     }
 
@@ -306,20 +327,6 @@ class Corpus:
         """Vertices per mesh."""
         return int(self.manifest["n_vertices"])
 
-    def identity_index(self, name: str) -> int:
-        """Index of an identity by name (KeyError listing the valid names)."""
-        names = [i.name for i in self.identities]
-        if name not in names:
-            raise KeyError(f"unknown identity {name!r}; valid: {', '.join(names)}")
-        return names.index(name)
-
-    def motion_index(self, name: str) -> int:
-        """Index of a motion by name (KeyError listing the valid names)."""
-        names = [m["name"] for m in self.motions]
-        if name not in names:
-            raise KeyError(f"unknown motion {name!r}; valid: {', '.join(names)}")
-        return names.index(name)
-
     def motion_arrays(self, index: int) -> tuple:
         """``(rotvecs (T, J, 3), translation (T, 3))`` of a motion, as tensors."""
         if index not in self._motion_cache:
@@ -344,21 +351,26 @@ class Corpus:
         trans = torch.stack([self.motion_arrays(m)[1][f] for m, f in zip(motions, frames)])
         return self.body.pose(self.rest_shape(identities), rot, trans)
 
-    def pose_sequence(self, identity: int, motion: int) -> torch.Tensor:
-        """One identity through a whole motion, ``(T, V, 3)``."""
-        rot, trans = self.motion_arrays(motion)
-        return self.body.pose(self.rest_shape([identity]), rot, trans)
+    def _motions_of(self, splits) -> np.ndarray:
+        return np.array([i for i, m in enumerate(self.motions) if m["split"] in splits])
 
     def members(self, split: str) -> tuple:
         """``(source identity indices, target identity indices, motion indices)`` of a split."""
-        source, target, motion_splits = split_definition(split)
+        source, target, motion_splits, _ = split_definition(split)
         ids = np.arange(len(self.identities))
         split_of = np.array(self.identity_split)
-        motions = [i for i, m in enumerate(self.motions) if m["split"] in motion_splits]
-        return ids[split_of == source], ids[split_of == target], np.array(motions)
+        return ids[split_of == source], ids[split_of == target], self._motions_of(motion_splits)
+
+    def _frames(self, motions: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return np.array([rng.integers(self.motions[m]["frames"]) for m in motions])
 
     def sample(
-        self, split: str, batch: int, rng: np.random.Generator, identity_frame: bool = False
+        self,
+        split: str,
+        batch: int,
+        rng: np.random.Generator,
+        identity_posed: float = 0.0,
+        random_share: float | None = None,
     ) -> Triplets:
         """Draw a batch of triplets, posed on demand.
 
@@ -370,9 +382,13 @@ class Corpus:
             Number of triplets.
         rng : numpy.random.Generator
             Source of randomness; the same state gives the same batch.
-        identity_frame : bool
-            Show the target identity in a random frame of a random motion of the split
-            instead of the neutral pose.
+        identity_posed : float
+            Probability, per triplet, that the target identity is shown in a random frame
+            of a motion of the split instead of the neutral pose (splits that define an
+            identity pose always use it).
+        random_share : float, optional
+            Probability, per triplet, of a random clip rather than a keyframed one; by
+            default every motion of the split is equally likely.
         """
         sources, targets, motions = self.members(split)
         source = rng.choice(sources, batch)
@@ -382,18 +398,35 @@ class Corpus:
             while same.any():
                 target[same] = rng.choice(targets, int(same.sum()))
                 same = source == target
-        motion = rng.choice(motions, batch)
-        frame = np.array([rng.integers(self.motions[m]["frames"]) for m in motion])
+        if random_share is None:
+            motion = rng.choice(motions, batch)
+        else:
+            is_random = np.array([self.motions[m]["split"].startswith("random") for m in motions])
+            from_random = rng.random(batch) < random_share
+            motion = np.where(
+                from_random,
+                rng.choice(motions[is_random], batch),
+                rng.choice(motions[~is_random], batch),
+            )
+        frame = self._frames(motion, rng)
         posed = self.pose_frames(
             np.concatenate([source, target]), np.tile(motion, 2), np.tile(frame, 2)
         )
-        if identity_frame:
-            other = rng.choice(motions, batch)
-            other_frame = np.array([rng.integers(self.motions[m]["frames"]) for m in other])
-            identity = self.pose_frames(target, other, other_frame)
-        else:
-            identity = self.neutral(target)
-        return Triplets(posed[:batch], identity, posed[batch:], source, target, motion, frame)
+        identity_splits = split_definition(split)[3]
+        pose_motions = motions if identity_splits is None else self._motions_of(identity_splits)
+        chance = identity_posed if identity_splits is None else 1.0
+        shown = rng.random(batch) < chance
+        identity_motion = np.where(shown, rng.choice(pose_motions, batch), -1)
+        identity_frame = np.where(shown, self._frames(np.maximum(identity_motion, 0), rng), -1)
+        identity = self.neutral(target)
+        if shown.any():
+            identity[shown] = self.pose_frames(
+                target[shown], identity_motion[shown], identity_frame[shown]
+            )
+        return Triplets(
+            posed[:batch], identity, posed[batch:], source, target, motion, frame,
+            identity_motion, identity_frame,
+        )  # fmt: skip
 
     def eval_triplets(self, split: str, count: int | None = None) -> Triplets:
         """The fixed evaluation triplets of a split (the first ``count``, or all).
@@ -408,7 +441,5 @@ class Corpus:
             k: torch.from_numpy(np.array(np.load(folder / f"{k}.npy", mmap_mode="r")[rows]))
             for k in ("pose", "identity", "gt")
         }
-        index = {
-            k: np.load(folder / f"{k}.npy")[rows] for k in ("source", "target", "motion", "frame")
-        }
+        index = {k: np.load(folder / f"{k}.npy")[rows] for k in INDEX_ARRAYS}
         return Triplets(**meshes, **index)

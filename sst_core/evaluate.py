@@ -36,6 +36,7 @@ from sst_core.errors import InputError
 from sst_core.io import atomic_path, atomic_write_bytes
 from sst_core.metrics import hausdorff_batch, pmd, rmse
 from sst_core.model import count_parameters
+from sst_core.transfer import predict
 
 COPY_FLOOR = "copy_input"
 REPORT_FILES = ("report.md", "report.csv", "report.json", "report.png")
@@ -103,13 +104,15 @@ def check_targets(out, force: bool = False) -> list:
 
 
 def load_methods(corpus: Corpus, checkpoints: dict, copy_floor: bool, device) -> dict:
-    """Load every checkpoint and check it fits the corpus; returns ``{name: model}``.
+    """Load every checkpoint; returns ``{name: model}``.
+
+    A checkpoint trained on another topology is accepted: every network here is per
+    vertex and needs only identity and pose in correspondence, which the corpus's are.
 
     Raises
     ------
     InputError
-        On a missing or unreadable checkpoint, a duplicate name, or a checkpoint whose
-        vertex count differs from the corpus's.
+        On a missing or unreadable checkpoint or a duplicate name.
     """
     if copy_floor and COPY_FLOOR in checkpoints:
         raise InputError(None, f"method name {COPY_FLOOR!r} is taken by --copy-floor")
@@ -117,39 +120,10 @@ def load_methods(corpus: Corpus, checkpoints: dict, copy_floor: bool, device) ->
         raise InputError(None, "nothing to evaluate: give --method NAME=CHECKPOINT or --copy-floor")
     models = {}
     for name, path in checkpoints.items():
-        model = load_checkpoint(path, device=device)
-        if model.n_vertices != corpus.n_vertices:
-            raise InputError(
-                path,
-                f"was trained on {model.n_vertices:,} vertices (topology {model.topology}); "
-                f"the corpus has {corpus.n_vertices:,} ({corpus.config.topology})",
-            )
-        models[name] = model
+        models[name] = load_checkpoint(path, device=device)
     if copy_floor:
         models[COPY_FLOOR] = CopyInput().to(device)
     return models
-
-
-@torch.no_grad()
-def predict(model, triplets: Triplets, batch_size: int, device) -> tuple:
-    """Run a model on triplets in batches.
-
-    Returns
-    -------
-    tuple
-        ``(predictions (K, V, 3) on the CPU, seconds spent in the model)``.
-    """
-    outputs, seconds = [], 0.0
-    for i in range(0, triplets.pose.shape[0], batch_size):
-        pose = triplets.pose[i : i + batch_size].to(device)
-        identity = triplets.identity[i : i + batch_size].to(device)
-        start = time.perf_counter()
-        out = model(pose, identity)
-        if out.device.type == "cuda":
-            torch.cuda.synchronize(out.device)
-        seconds += time.perf_counter() - start
-        outputs.append(out.float().cpu())
-    return torch.cat(outputs), seconds
 
 
 def split_metrics(pred: torch.Tensor, gt: torch.Tensor) -> dict:
@@ -170,6 +144,8 @@ def _checkpoint_meta(model, corpus: Corpus) -> dict:
         "sha256": model.fingerprint,
         "method": data.get("method", "sst"),
         "step": model.step,
+        "topology": model.topology,
+        "n_vertices": model.n_vertices,
         "model_config": data["model_config"],
         "discriminator": data.get("train_config", {}).get("discriminator"),
         "parameters": count_parameters(model),
@@ -222,7 +198,7 @@ def evaluate(
         methods[name], seconds, frames = {}, 0.0, 0
         for split, triplets in data.items():
             bar.set_postfix_str(f"{name}/{split}")
-            pred, spent = predict(model, triplets, batch_size, device)
+            pred, spent = predict(model, triplets, batch_size, device, corpus.faces)
             methods[name][split] = split_metrics(pred, triplets.gt)
             seconds, frames = seconds + spent, frames + pred.shape[0]
             bar.update(1)

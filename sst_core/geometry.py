@@ -1,4 +1,4 @@
-"""Small mesh-connectivity helpers shared by the losses and metrics."""
+"""Small mesh helpers shared by the body model, losses, metrics, frames and viewer."""
 
 from __future__ import annotations
 
@@ -41,3 +41,26 @@ def mesh_edges(faces: np.ndarray | torch.Tensor) -> torch.Tensor:
     pairs, _ = pairs.sort(dim=1)  # (3F, 2), i <= j
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]  # degenerate triangles give no self-loops
     return torch.unique(pairs, dim=0)  # (E, 2), sorted rows
+
+
+def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """Area-weighted unit vertex normals.
+
+    Parameters
+    ----------
+    vertices : torch.Tensor
+        ``(B, V, 3)``.
+    faces : torch.Tensor
+        ``(F, 3)`` int64.
+
+    Returns
+    -------
+    torch.Tensor
+        ``(B, V, 3)`` unit normals.
+    """
+    tri = vertices[:, faces]  # (B, F, 3, 3)
+    face_normal = torch.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0], dim=-1)
+    normals = vertices.new_zeros(vertices.shape)
+    for k in range(3):
+        normals.index_add_(1, faces[:, k], face_normal)
+    return torch.nn.functional.normalize(normals, dim=-1, eps=1e-12)

@@ -217,15 +217,13 @@ def _load(path) -> tuple:
     return vertices.astype(np.float32), faces
 
 
-def _check_count(path, n: int, expect_vertices: int | None, topology: str | None) -> None:
+def _check_count(path, n: int, expect_vertices: int | None, expected_by: str | None) -> None:
     if expect_vertices is None or n == expect_vertices:
         return
-    which = f" (topology {topology})" if topology else ""
     stl = path.suffix.lower() == ".stl"
     hint = "; STL stores no shared vertices, use PLY or OBJ" if stl else ""
-    raise InputError(
-        path, f"has {n:,} vertices; the model expects {expect_vertices:,}{which}{hint}"
-    )
+    by = expected_by or "expected"
+    raise InputError(path, f"has {n:,} vertices; {by} {expect_vertices:,}{hint}")
 
 
 def y_up_to_z_up(vertices: np.ndarray) -> np.ndarray:
@@ -235,6 +233,11 @@ def y_up_to_z_up(vertices: np.ndarray) -> np.ndarray:
     with Z up, as the body model does.
     """
     return np.stack([vertices[..., 0], -vertices[..., 2], vertices[..., 1]], axis=-1)  # (..., 3)
+
+
+def z_up_to_y_up(vertices: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`y_up_to_z_up`: ``(x, y, z) -> (x, z, -y)``, back to the file's frame."""
+    return np.stack([vertices[..., 0], vertices[..., 2], -vertices[..., 1]], axis=-1)  # (..., 3)
 
 
 def _check_body(path, vertices: np.ndarray, y_up: bool) -> None:
@@ -261,7 +264,11 @@ def _check_body(path, vertices: np.ndarray, y_up: bool) -> None:
 
 
 def read_mesh(
-    path, *, y_up: bool = False, expect_vertices: int | None = None, topology: str | None = None
+    path,
+    *,
+    y_up: bool = False,
+    expect_vertices: int | None = None,
+    expected_by: str | None = None,
 ) -> Mesh:
     """Read one body mesh, keeping the file's vertex order.
 
@@ -280,8 +287,8 @@ def read_mesh(
         (:func:`y_up_to_z_up`).
     expect_vertices : int, optional
         Refuse a mesh with another vertex count, e.g. the model template's.
-    topology : str, optional
-        Name of the expected topology, only to say in the error.
+    expected_by : str, optional
+        Who expects ``expect_vertices``, for the error (e.g. ``"the identity a.ply has"``).
 
     Returns
     -------
@@ -303,7 +310,7 @@ def read_mesh(
     """
     path = pathlib.Path(path)
     vertices, faces = _load(path)
-    _check_count(path, len(vertices), expect_vertices, topology)
+    _check_count(path, len(vertices), expect_vertices, expected_by)
     if y_up:
         vertices = y_up_to_z_up(vertices)
     _check_body(path, vertices[None], y_up)
@@ -334,7 +341,7 @@ def read_sequence(
     *,
     y_up: bool = False,
     expect_vertices: int | None = None,
-    topology: str | None = None,
+    expected_by: str | None = None,
     max_frames: int | None = None,
 ) -> Sequence:
     """Read a folder of mesh files, one per frame, in natural order (``2`` before ``10``).
@@ -347,7 +354,7 @@ def read_sequence(
     ----------
     folder : str or os.PathLike
         The folder of frames.
-    y_up, expect_vertices, topology
+    y_up, expect_vertices, expected_by
         As for :func:`read_mesh`.
     max_frames : int, optional
         Read only the first ``max_frames`` frames.
@@ -371,7 +378,7 @@ def read_sequence(
     """
     folder = pathlib.Path(folder)
     paths = sequence_files(folder, max_frames)
-    frames = [v for _, v, _ in _checked_frames(paths, expect_vertices, topology)]
+    frames = [v for _, v, _ in _checked_frames(paths, expect_vertices, expected_by)]
     vertices = np.stack(frames)  # (T, V, 3)
     if y_up:
         vertices = y_up_to_z_up(vertices)
@@ -386,10 +393,10 @@ def sequence_files(folder, max_frames: int | None = None) -> list:
     return _frame_files(pathlib.Path(folder))[:max_frames]
 
 
-def _checked_frames(paths: list, expect_vertices, topology):
+def _checked_frames(paths: list, expect_vertices, expected_by):
     """Yield ``(path, vertices, faces)`` per frame, each checked against the first."""
     first_vertices, faces = _load(paths[0])
-    _check_count(paths[0], len(first_vertices), expect_vertices, topology)
+    _check_count(paths[0], len(first_vertices), expect_vertices, expected_by)
     yield paths[0], first_vertices, faces
     for path in paths[1:]:
         vertices, frame_faces = _load(path)
@@ -407,7 +414,7 @@ def iter_sequence(
     *,
     y_up: bool = False,
     expect_vertices: int | None = None,
-    topology: str | None = None,
+    expected_by: str | None = None,
     max_frames: int | None = None,
 ):
     """Read a sequence folder lazily, one frame at a time (bounded memory).
@@ -421,7 +428,7 @@ def iter_sequence(
         ``(path, vertices (V, 3) float32)`` per frame, in natural order.
     """
     paths = sequence_files(folder, max_frames)
-    for path, vertices, _ in _checked_frames(paths, expect_vertices, topology):
+    for path, vertices, _ in _checked_frames(paths, expect_vertices, expected_by):
         if y_up:
             vertices = y_up_to_z_up(vertices)
         _check_body(path, vertices[None], y_up)

@@ -8,6 +8,12 @@ convolution + InstanceNorm + adaptive residual blocks, whose AdaIN scale and shi
 per vertex from the identity mesh, predicts the deformation of the posed mesh toward the
 identity's body shape. The output is ``pose + scale * tanh(decoder)``.
 
+Inputs are in canonical frames (:mod:`sst_core.frames`): every generator here sees the
+identity and the pose already centred and turned, and answers in the pose's canonical
+frame; :func:`sst_core.transfer.run_model` moves meshes in and out. With
+``ModelConfig.normals`` each vertex also carries its unit normal (channels 3-5), which
+tells a per-vertex network which way the surface faces there.
+
 The modulation is ``IN(x) * (1 + gamma) + beta`` (SPADE's form), not NPT's
 ``IN(x) * gamma + beta``: with ``gamma`` starting near zero it starts as plain instance
 normalisation, which keeps the first steps from collapsing or diverging.
@@ -35,12 +41,21 @@ class ModelConfig:
         Largest displacement per coordinate in metres (the tanh's scale).
     discriminator : tuple of int
         Per-vertex channels of the PointNet discriminator before its global pooling.
+    normals : bool
+        Feed each vertex's unit normal beside its coordinates, to the encoder and to the
+        AdaIN modulations (6 input channels instead of 3).
     """
 
     encoder: tuple = (64, 128, 1024)
     decoder: tuple = (1024, 512, 256)
     output_scale: float = 1.0
     discriminator: tuple = (64, 128, 256)
+    normals: bool = False
+
+    @property
+    def in_channels(self) -> int:
+        """Channels per input vertex: xyz, plus the normal when :attr:`normals`."""
+        return 6 if self.normals else 3
 
     def to_dict(self) -> dict:
         """JSON-ready form."""
@@ -63,23 +78,6 @@ PRESETS = {
 }
 
 
-def centre_xy(vertices: torch.Tensor) -> torch.Tensor:
-    """Horizontal bounding-box centre, with z kept at 0 (the floor is meaningful).
-
-    Parameters
-    ----------
-    vertices : torch.Tensor
-        ``(B, V, 3)``.
-
-    Returns
-    -------
-    torch.Tensor
-        ``(B, 1, 3)`` to subtract.
-    """
-    centre = 0.5 * (vertices.amax(dim=1, keepdim=True) + vertices.amin(dim=1, keepdim=True))
-    return centre * centre.new_tensor([1.0, 1.0, 0.0])  # (B, 1, 3)
-
-
 class AdaIN(nn.Module):
     """Instance normalisation modulated per vertex by the identity mesh.
 
@@ -88,14 +86,14 @@ class AdaIN(nn.Module):
     only, so :meth:`modulation` can be computed once per sequence.
     """
 
-    def __init__(self, channels: int):
+    def __init__(self, channels: int, in_channels: int = 3):
         super().__init__()
         self.norm = nn.InstanceNorm1d(channels, affine=False)
-        self.gamma = nn.Conv1d(3, channels, 1)
-        self.beta = nn.Conv1d(3, channels, 1)
+        self.gamma = nn.Conv1d(in_channels, channels, 1)
+        self.beta = nn.Conv1d(in_channels, channels, 1)
 
     def modulation(self, identity: torch.Tensor) -> tuple:
-        """``identity (B, 3, V)`` -> ``(1 + gamma, beta)``, each ``(B, C, V)``."""
+        """``identity (B, in_channels, V)`` -> ``(1 + gamma, beta)``, each ``(B, C, V)``."""
         return 1 + self.gamma(identity), self.beta(identity)
 
     def forward(self, x: torch.Tensor, modulation: tuple) -> torch.Tensor:
@@ -107,14 +105,14 @@ class AdaIN(nn.Module):
 class AdaptiveResBlock(nn.Module):
     """SPADE residual block with AdaIN: two [AdaIN, ReLU, conv] plus a shortcut one."""
 
-    def __init__(self, channels: int):
+    def __init__(self, channels: int, in_channels: int = 3):
         super().__init__()
-        self.norm1, self.conv1 = AdaIN(channels), nn.Conv1d(channels, channels, 1)
-        self.norm2, self.conv2 = AdaIN(channels), nn.Conv1d(channels, channels, 1)
-        self.norm_s, self.conv_s = AdaIN(channels), nn.Conv1d(channels, channels, 1)
+        self.norm1, self.conv1 = AdaIN(channels, in_channels), nn.Conv1d(channels, channels, 1)
+        self.norm2, self.conv2 = AdaIN(channels, in_channels), nn.Conv1d(channels, channels, 1)
+        self.norm_s, self.conv_s = AdaIN(channels, in_channels), nn.Conv1d(channels, channels, 1)
 
     def modulation(self, identity: torch.Tensor) -> tuple:
-        """The three AdaINs' modulations for ``identity (B, 3, V)``."""
+        """The three AdaINs' modulations for ``identity (B, in_channels, V)``."""
         return tuple(n.modulation(identity) for n in (self.norm1, self.norm2, self.norm_s))
 
     def forward(self, x: torch.Tensor, modulation: tuple) -> torch.Tensor:
@@ -141,15 +139,19 @@ class Generator(nn.Module):
     torch.Size([2, 50, 3])
     """
 
+    pools_pose = False  # reads the pose per vertex, in the identity's vertex order
+
     def __init__(self, config: ModelConfig = PRESETS["paper"]):
         super().__init__()
         self.config = config
-        widths = (3, *config.encoder)
+        widths = (config.in_channels, *config.encoder)
         self.encoder = nn.ModuleList(nn.Conv1d(a, b, 1) for a, b in zip(widths, widths[1:]))
         stages = (config.encoder[-1], *config.decoder)
         self.stage_convs = nn.ModuleList(nn.Conv1d(a, b, 1) for a, b in zip(stages, stages[1:]))
         self.stage_norms = nn.ModuleList(nn.InstanceNorm1d(b) for b in config.decoder)
-        self.blocks = nn.ModuleList(AdaptiveResBlock(b) for b in config.decoder)
+        self.blocks = nn.ModuleList(
+            AdaptiveResBlock(b, config.in_channels) for b in config.decoder
+        )
         self.head = nn.Conv1d(config.decoder[-1], 3, 1)
         # a zero head starts the generator at "copy the posed input" rather than at a
         # random deformation of up to output_scale metres
@@ -157,15 +159,15 @@ class Generator(nn.Module):
         nn.init.zeros_(self.head.bias)
 
     def features(self, pose: torch.Tensor) -> torch.Tensor:
-        """Encoder features of centred posed vertices ``(B, V, 3)`` -> ``(B, C, V)``."""
+        """Encoder features of canonical posed vertices ``(B, V, C_in)`` -> ``(B, C, V)``."""
         x = pose.transpose(1, 2)
         for conv in self.encoder:
             x = torch.relu(conv(x))
         return x
 
     def style(self, identity: torch.Tensor) -> list:
-        """Every AdaIN modulation of a centred identity ``(B, V, 3)``: compute once, reuse."""
-        identity = identity.transpose(1, 2)  # (B, 3, V)
+        """Every AdaIN modulation of a canonical identity ``(B, V, C_in)``: compute once."""
+        identity = identity.transpose(1, 2)  # (B, C_in, V)
         return [block.modulation(identity) for block in self.blocks]
 
     def offsets(self, features: torch.Tensor, style: list) -> torch.Tensor:
@@ -177,27 +179,16 @@ class Generator(nn.Module):
             x = block(norm(conv(x)), modulation)
         return self.config.output_scale * torch.tanh(self.head(x)).transpose(1, 2)
 
-    def forward(
-        self,
-        pose: torch.Tensor,
-        identity: torch.Tensor,
-        pose_centre: torch.Tensor | None = None,
-        identity_centre: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        """Deform ``pose (B, V, 3)`` toward ``identity (B, V, 3)``; returns ``(B, V, 3)``.
+    def forward(self, pose: torch.Tensor, identity: torch.Tensor) -> torch.Tensor:
+        """Deform canonical ``pose (B, V, C_in)`` toward ``identity (B, V, C_in)``.
 
-        The centres (``(B, 1, 3)``, see :func:`centre_xy`) default to those of the given
-        vertices; pass the whole meshes' centres when the inputs are vertex subsets.
+        Returns the output's coordinates in the pose's canonical frame, ``(B, V, 3)``.
         """
-        identity_centre = centre_xy(identity) if identity_centre is None else identity_centre
-        return self.deform(pose, self.style(identity - identity_centre), pose_centre)
+        return self.deform(pose, self.style(identity))
 
-    def deform(
-        self, pose: torch.Tensor, style: list, pose_centre: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """Deform ``pose (B, V, 3)`` with a precomputed :meth:`style` (batch 1 broadcasts)."""
-        pose_centre = centre_xy(pose) if pose_centre is None else pose_centre
-        return pose + self.offsets(self.features(pose - pose_centre), style)
+    def deform(self, pose: torch.Tensor, style: list) -> torch.Tensor:
+        """Deform ``pose (B, V, C_in)`` with a precomputed :meth:`style` (batch 1 broadcasts)."""
+        return pose[..., :3] + self.offsets(self.features(pose), style)
 
 
 class Discriminator(nn.Module):
@@ -210,7 +201,7 @@ class Discriminator(nn.Module):
 
     def __init__(self, config: ModelConfig = PRESETS["paper"]):
         super().__init__()
-        widths = (3, *config.discriminator)
+        widths = (3, *config.discriminator)  # coordinates only: normals are not a shape
         self.points = nn.ModuleList(nn.Conv1d(a, b, 1) for a, b in zip(widths, widths[1:]))
         width = config.discriminator[-1]
         self.head = nn.Sequential(
@@ -218,7 +209,7 @@ class Discriminator(nn.Module):
         )
 
     def forward(self, vertices: torch.Tensor) -> torch.Tensor:
-        """``vertices (B, V, 3)`` (centred) -> logits ``(B,)``."""
+        """``vertices (B, V, 3)`` (a canonical frame) -> logits ``(B,)``."""
         x = vertices.transpose(1, 2)
         for conv in self.points:
             x = torch.nn.functional.leaky_relu(conv(x), 0.2)

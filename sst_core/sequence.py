@@ -1,8 +1,9 @@
 """Transfer a folder of posed mesh files: validate, stream through the model, write.
 
-Inputs are checked before anything is written; outputs go to a staging folder that is
-renamed into place when every frame is done, so a bad frame or an interruption leaves
-the output folder as it was.
+Outputs go to a staging folder that is renamed into place when every frame is done, so
+a bad frame (each is checked as it is read, once) or an interruption leaves the output
+folder as it was. Outputs are written in the inputs' own frame: Y up when read with
+``y_up``, wherever the frames stand and whichever way they face.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from sst_core.io import (
     read_mesh,
     sequence_files,
     write_mesh,
+    z_up_to_y_up,
 )
 from sst_core.transfer import load_pretrained, transfer_stream
 
@@ -54,7 +56,7 @@ def transfer_files(
     force : bool
         Replace an existing output folder.
     y_up : bool
-        Inputs are Y up; outputs are written Z up.
+        Inputs are Y up; outputs are written Y up too.
     progress : bool
         Show a progress bar.
 
@@ -66,22 +68,31 @@ def transfer_files(
     model = load_checkpoint(checkpoint) if checkpoint is not None else load_pretrained()
     if device is not None:
         model = model.to(device)
-    expect = {"expect_vertices": model.n_vertices, "topology": model.topology}
-    ident = read_mesh(identity, y_up=y_up, **expect)
+    ident = read_mesh(identity, y_up=y_up)
+    expect = {
+        "expect_vertices": len(ident.vertices),
+        "expected_by": f"the identity {Path(identity).name} has",
+    }
     paths = sequence_files(seq_dir)
-    for _ in iter_sequence(seq_dir, y_up=y_up, **expect):  # validate every frame first
-        pass
     out_dir = Path(out_dir)
     written = []
     with atomic_folder(out_dir, force=force) as staging:
         frames = (v for _, v in iter_sequence(seq_dir, y_up=y_up, **expect))
-        outputs = transfer_stream(model, ident.vertices, frames, batch_size, device)
+        outputs = transfer_stream(
+            model, ident.vertices, frames, batch_size, device, faces=ident.faces
+        )
         bar = tqdm(total=len(paths), desc="sst-transfer", unit="frame", disable=not progress)
-        for path, vertices in zip(paths, outputs):
-            writable = path.suffix.lower() in WRITE_SUFFIXES
-            name = path.name if writable else path.with_suffix(".ply").name
-            write_mesh(staging / name, vertices, ident.faces)
-            written.append(out_dir / name)
-            bar.update(1)
-        bar.close()
+        try:
+            for path, vertices in zip(paths, outputs):
+                writable = path.suffix.lower() in WRITE_SUFFIXES
+                name = path.name if writable else path.with_suffix(".ply").name
+                vertices = z_up_to_y_up(vertices) if y_up else vertices
+                write_mesh(staging / name, vertices, ident.faces)
+                written.append(out_dir / name)
+                bar.update(1)
+        except BaseException:
+            bar.leave = False  # a bad frame's one-line error replaces the bar on screen
+            raise
+        finally:
+            bar.close()
     return written

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from sst_core.checkpoint import read_checkpoint, save_checkpoint
 from sst_core.corpus import SPLITS, Corpus, Triplets
-from sst_core.evaluate import predict
+from sst_core.frames import canonical_inputs, identity_frame, pose_frame
 from sst_core.geometry import mesh_edges
 from sst_core.losses import (
     LossWeights,
@@ -36,7 +36,9 @@ from sst_core.losses import (
     reconstruction_loss,
 )
 from sst_core.metrics import hausdorff_batch, rmse
-from sst_core.model import PRESETS, Discriminator, build_generator, centre_xy
+from sst_core.model import PRESETS, Discriminator, build_generator
+from sst_core.plots import plot_curves
+from sst_core.transfer import predict
 
 CM2 = 1e4  # m² -> cm²
 
@@ -55,9 +57,10 @@ class TrainConfig:
         ``sst`` (the paper's network) or a baseline of :mod:`sst_core.baselines`.
     steps, batch : int
         Optimisation steps and triplets per step (per process).
-    vertices : int
-        Vertices per triplet per step: endpoints of ``vertices // 2`` random edges, so
-        the edge loss has whole edges; 0 trains on whole meshes.
+    max_vertices : int
+        Upper bound on the vertices per triplet per step: the endpoints of
+        ``max_vertices // 2`` random edges (shared endpoints make it fewer), so the edge
+        loss has whole edges; 0 trains on whole meshes.
     lr, lr_min, warmup : float, float, int
         Adam learning rate: linear warm-up, then cosine decay to ``lr_min``.
     discriminator : bool
@@ -72,9 +75,29 @@ class TrainConfig:
     stop_at : int
         Stop after this step (0: at ``steps``) with the schedule still set by ``steps``,
         so a shorter run follows a longer run's learning-rate curve.
-    identity_frame : float
-        Probability that a batch shows the target identity in a random frame instead of
-        the neutral pose.
+    minutes : float
+        Wall-clock budget (0: none). With a budget the learning-rate schedule runs on
+        elapsed time instead of steps and training stops when it is spent, so recipes
+        of different speeds can be compared at equal wall time; ``steps`` stays an upper
+        bound.
+    identity_posed : float
+        Probability, per triplet, that the target identity is shown in a random frame of
+        a training motion instead of the neutral pose (the paper's identity mesh comes
+        with its own pose).
+    random_share : float
+        Probability, per triplet, that the pose comes from a random clip
+        (:mod:`sst_core.motions.random_poses`) rather than the keyframed library.
+    normals : bool
+        Feed vertex normals to the network (:attr:`sst_core.model.ModelConfig.normals`).
+    loss : str
+        ``"paper"`` (the paper's weighted reconstruction, edge, distance and adversarial
+        terms, :class:`~sst_core.losses.LossWeights`) or ``"npt"`` (Neural Pose
+        Transfer's published loss: mean squared coordinate error plus
+        :data:`NPT_EDGE_WEIGHT` times the edge-length ratio to the identity; no
+        discriminator).
+    init : str
+        Checkpoint to start the generator from (its weights only; a 3-channel model
+        starts a normals model with zero weights on the normal channels), or empty.
     """
 
     corpus: str = "corpus"
@@ -83,7 +106,7 @@ class TrainConfig:
     method: str = "sst"
     steps: int = 20000
     batch: int = 16
-    vertices: int = 1024
+    max_vertices: int = 1024
     lr: float = 1e-3
     lr_min: float = 2e-5
     warmup: int = 200
@@ -91,13 +114,18 @@ class TrainConfig:
     d_lr: float = 2e-4
     weights: LossWeights = dataclasses.field(default_factory=LossWeights)
     dist_vertices: int = 256
-    identity_frame: float = 0.0
+    identity_posed: float = 0.5
+    random_share: float = 0.5
+    normals: bool = True
+    loss: str = "paper"
+    init: str = ""
     seed: int = 0
     val_every: int = 500
     val_triplets: int = 16
     ckpt_every: int = 100
     keep_every: int = 0
     stop_at: int = 0
+    minutes: float = 0.0
     log_every: int = 10
     device: str = "cpu"
     amp: bool = True
@@ -109,17 +137,56 @@ class TrainConfig:
 
     @staticmethod
     def from_dict(d: dict) -> "TrainConfig":
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict` (also reads the names of format-1 checkpoints)."""
         d = dict(d)
+        for old, new in RENAMED.items():
+            if old in d:
+                d[new] = d.pop(old)
         d["weights"] = LossWeights(**d.get("weights", {}))
         return TrainConfig(**d)
 
 
-def learning_rate(config: TrainConfig, step: int) -> float:
-    """Warm-up then cosine decay."""
+RENAMED = {"vertices": "max_vertices", "identity_frame": "identity_posed"}
+
+
+def warm_start(generator: torch.nn.Module, path) -> None:
+    """Load a checkpoint's generator weights into ``generator``, adapting what changed.
+
+    - Input channels added since (normals): their weights start at zero, so the
+      warm-started model first computes what the checkpoint computed.
+    - A format-1 checkpoint saw z above the floor; canonical frames put the centroid at
+      the origin, so the input layers' biases absorb the mean centroid height
+      (:data:`FORMAT1_CENTROID_Z`), again keeping the function close to the checkpoint's.
+    """
+    data = read_checkpoint(path)
+    state = generator.state_dict()
+    format1 = data.get("format", 1) < 2
+    for key, value in data["generator"].items():
+        value = value.float()
+        target = state[key]
+        if value.shape != target.shape:  # conv weights (out, in, 1): pad new in-channels
+            padded = torch.zeros_like(target)
+            padded[:, : value.shape[1]] = value
+            value = padded
+        state[key] = value
+    if format1:
+        for key in [k for k in state if k.endswith(".weight") and state[k].ndim == 3]:
+            if state[key].shape[1] in (3, 6) and key.replace(".weight", ".bias") in state:
+                bias = key.replace(".weight", ".bias")
+                state[bias] = state[bias] + FORMAT1_CENTROID_Z * state[key][:, 2, 0]
+    generator.load_state_dict(state)
+
+
+FORMAT1_CENTROID_Z = 1.14  # m: mean vertex centroid height of the neutral training identities
+
+
+def learning_rate(config: TrainConfig, step: int, elapsed_s: float = 0.0) -> float:
+    """Warm-up then cosine decay, over steps or, with ``config.minutes``, over wall time."""
     if step < config.warmup:
         return config.lr * (step + 1) / config.warmup
     progress = min(1.0, (step - config.warmup) / max(1, config.steps - config.warmup))
+    if config.minutes:
+        progress = min(1.0, elapsed_s / (60.0 * config.minutes))
     return config.lr_min + 0.5 * (config.lr - config.lr_min) * (1 + math.cos(math.pi * progress))
 
 
@@ -139,30 +206,71 @@ def edge_subset(edges: torch.Tensor, n_edges: int, generator: torch.Generator) -
 
 @dataclasses.dataclass
 class Batch:
-    """Model inputs for one step: a vertex subset plus whole-mesh centres."""
+    """Model inputs for one step: a vertex subset of whole meshes in canonical frames.
 
-    pose: torch.Tensor  # (B, S, 3)
-    identity: torch.Tensor  # (B, S, 3)
-    gt: torch.Tensor  # (B, S, 3)
-    pose_centre: torch.Tensor  # (B, 1, 3)
-    identity_centre: torch.Tensor  # (B, 1, 3)
+    The frames (:mod:`sst_core.frames`) and normals come from the whole meshes, so a
+    subset sees exactly what the same vertices see in a whole-mesh run.
+    """
+
+    pose: torch.Tensor  # (B, S, C_in), the pose's canonical frame
+    identity: torch.Tensor  # (B, S, C_in), the identity's canonical frame
+    gt: torch.Tensor  # (B, S, 3), the pose's canonical frame
     edges: torch.Tensor  # (E, 2) into the subset
 
 
-def make_batch(triplets: Triplets, edges, n_vertices: int, generator, device) -> Batch:
-    """Cut a vertex subset out of whole-mesh triplets (``n_vertices == 0``: keep all)."""
-    if n_vertices:
-        index, sub_edges = edge_subset(edges, n_vertices // 2, generator)
+def make_batch(
+    triplets: Triplets,
+    edges,
+    max_vertices: int,
+    generator,
+    device,
+    faces=None,
+    whole_pose: bool = False,
+) -> Batch:
+    """Canonical frames of whole-mesh triplets, then a vertex subset (0: keep all).
+
+    ``faces`` (``(F, 3)``) adds the vertex normals the model reads, when it reads them.
+    With ``whole_pose`` (models that pool the pose into one code, NPT's protocol) the
+    pose is the whole mesh in a random vertex order and the identity and ground truth
+    are a subset (or all vertices) in another random order, so no vertex order is shared.
+    """
+    id_frame = identity_frame(triplets.identity)
+    identity = canonical_inputs(triplets.identity, id_frame, faces)
+    frame = pose_frame(triplets.pose, identity[..., :3])
+    pose = canonical_inputs(triplets.pose, frame, faces)
+    gt = frame.to_canonical(triplets.gt)
+    n = triplets.pose.shape[1]
+    if max_vertices:
+        index, sub_edges = edge_subset(edges, max_vertices // 2, generator)
+    elif whole_pose:
+        index = torch.randperm(n, generator=generator)
+        rank = torch.empty_like(index)
+        rank[index] = torch.arange(n)
+        sub_edges = rank[edges]
     else:
-        index, sub_edges = torch.arange(triplets.pose.shape[1]), edges
+        index, sub_edges = torch.arange(n), edges
+    pose_index = torch.randperm(n, generator=generator) if whole_pose else index
     return Batch(
-        pose=triplets.pose[:, index].to(device),
-        identity=triplets.identity[:, index].to(device),
-        gt=triplets.gt[:, index].to(device),
-        pose_centre=centre_xy(triplets.pose).to(device),
-        identity_centre=centre_xy(triplets.identity).to(device),
+        pose=pose[:, pose_index].to(device),
+        identity=identity[:, index].to(device),
+        gt=gt[:, index].to(device),
         edges=sub_edges.to(device),
     )
+
+
+LOSS_KINDS = ("paper", "npt")
+NPT_EDGE_WEIGHT = 0.0005  # NPT's published weight of its edge-ratio term
+
+
+def npt_losses(pred, batch: Batch) -> dict:
+    """Neural Pose Transfer's published loss: coordinate MSE (m²) + 0.0005 edge ratio."""
+    terms = {
+        "rec": CM2 * reconstruction_loss(pred, batch.gt) / 3.0,  # per coordinate, in cm²
+        "edge": edge_loss(pred, batch.identity[..., :3], batch.edges),
+    }
+    mse_m2 = reconstruction_loss(pred, batch.gt) / 3.0
+    terms["total"] = mse_m2 + NPT_EDGE_WEIGHT * terms["edge"]
+    return terms
 
 
 def generator_losses(
@@ -171,7 +279,7 @@ def generator_losses(
     """Every generator loss term and their weighted total (``"total"``)."""
     terms = {
         "rec": CM2 * reconstruction_loss(pred, batch.gt),
-        "edge": edge_loss(pred, batch.identity, batch.edges),
+        "edge": edge_loss(pred, batch.identity[..., :3], batch.edges),
         "dist": CM2
         * distance_loss(pred, batch.gt, max_vertices=dist_vertices, generator=generator),
     }
@@ -192,6 +300,8 @@ class Trainer:
         self.rank = int(os.environ.get("RANK", 0))
         self.world = int(os.environ.get("WORLD_SIZE", 1))
         self.device = torch.device(config.device)
+        if config.loss not in LOSS_KINDS:
+            raise KeyError(f"unknown loss {config.loss!r}; valid: {', '.join(LOSS_KINDS)}")
         if config.threads:
             torch.set_num_threads(config.threads)
         if self.world > 1 and not torch.distributed.is_initialized():
@@ -204,8 +314,12 @@ class Trainer:
         self.corpus = Corpus(config.corpus)
         self.edges = mesh_edges(self.corpus.faces)
         torch.manual_seed(config.seed)
-        self.model_config = PRESETS[config.preset]
-        self.generator = build_generator(config.method, self.model_config).to(self.device)
+        self.model_config = dataclasses.replace(PRESETS[config.preset], normals=config.normals)
+        self.faces = torch.as_tensor(self.corpus.faces) if config.normals else None
+        self.generator = build_generator(config.method, self.model_config)
+        if config.init:
+            warm_start(self.generator, config.init)
+        self.generator = self.generator.to(self.device)
         self.discriminator = Discriminator(self.model_config).to(self.device)
         self.g_opt = torch.optim.Adam(self.generator.parameters(), lr=config.lr, betas=(0.9, 0.99))
         self.d_opt = torch.optim.Adam(
@@ -219,6 +333,7 @@ class Trainer:
         self.rng = np.random.default_rng([config.seed, self.rank])
         self.torch_rng = torch.Generator().manual_seed(config.seed * 1000 + self.rank)
         self.step = 0
+        self.elapsed_s = 0.0  # training wall time over every session of the run
         self.metrics = {}
         self.writer = None
 
@@ -227,27 +342,34 @@ class Trainer:
         """Sample a batch, update G (and D); returns the loss terms as floats."""
         cfg = self.config
         for group in self.g_opt.param_groups:
-            group["lr"] = learning_rate(cfg, self.step)
-        frame_identity = self.rng.random() < cfg.identity_frame
-        triplets = self.corpus.sample("train", cfg.batch, self.rng, identity_frame=frame_identity)
-        batch = make_batch(triplets, self.edges, cfg.vertices, self.torch_rng, self.device)
+            group["lr"] = learning_rate(cfg, self.step, self.elapsed_s)
+        triplets = self.corpus.sample(
+            "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share
+        )
+        batch = make_batch(
+            triplets, self.edges, cfg.max_vertices, self.torch_rng, self.device, self.faces,
+            whole_pose=self.generator.pools_pose,
+        )  # fmt: skip
         autocast = torch.autocast(
             "cuda", dtype=torch.bfloat16, enabled=cfg.amp and self.device.type == "cuda"
         )
         with autocast:
-            pred = self.g(batch.pose, batch.identity, batch.pose_centre, batch.identity_centre)
-            fake_logits = self.d(pred - centre_xy(pred)) if cfg.discriminator else None
-            terms = generator_losses(
-                pred.float(), batch, fake_logits, cfg.weights, cfg.dist_vertices, self.torch_rng
-            )
+            pred = self.g(batch.pose, batch.identity)
+            if cfg.loss == "npt":
+                terms = npt_losses(pred.float(), batch)
+            else:
+                fake_logits = self.d(pred) if cfg.discriminator else None
+                terms = generator_losses(
+                    pred.float(), batch, fake_logits, cfg.weights, cfg.dist_vertices,
+                    self.torch_rng,
+                )  # fmt: skip
         self.g_opt.zero_grad(set_to_none=True)
         terms["total"].backward()
         self.g_opt.step()
-        if cfg.discriminator:
+        if cfg.discriminator and cfg.loss != "npt":
             with autocast:
-                real = self.d(batch.gt - centre_xy(batch.gt))
-                fake_input = pred.detach()
-                fake = self.d(fake_input - centre_xy(fake_input))
+                real = self.d(batch.gt)
+                fake = self.d(pred.detach())
                 terms["disc"] = discriminator_loss(real.float(), fake.float())
             self.d_opt.zero_grad(set_to_none=True)
             terms["disc"].backward()
@@ -263,7 +385,7 @@ class Trainer:
         report = {}
         for split in SPLITS:
             t = self.corpus.eval_triplets(split, self.config.val_triplets)
-            preds, _ = predict(self.generator, t, batch_size=4, device=self.device)
+            preds, _ = predict(self.generator, t, 4, self.device, self.corpus.faces)
             gt, pose = t.gt, t.pose
             report[split] = {
                 "rmse_m": float(rmse(preds, gt).mean()),
@@ -296,6 +418,7 @@ class Trainer:
                 "topology": self.corpus.config.topology,
                 "n_vertices": self.corpus.n_vertices,
                 "step": self.step,
+                "elapsed_s": self.elapsed_s,
                 "corpus": {
                     "seed": self.corpus.config.seed,
                     "digest": self.corpus.manifest["digest"],
@@ -320,6 +443,7 @@ class Trainer:
         self.g_opt.load_state_dict(data["g_opt"])
         self.d_opt.load_state_dict(data["d_opt"])
         self.step = int(data["step"])
+        self.elapsed_s = float(data.get("elapsed_s", 0.0))
         self.metrics = data.get("metrics", {})
         state = data["rng"][self.rank]
         self.rng.bit_generator.state = state["numpy"]
@@ -375,10 +499,9 @@ class Trainer:
             desc="sst-train",
             disable=not progress or self.rank != 0,
         )
-        start = time.perf_counter()
         last = min(cfg.steps, cfg.stop_at or cfg.steps)
         try:
-            self._loop(last, bar, start)
+            self._loop(last, bar)
         except KeyboardInterrupt:
             if self.world == 1:  # keep every finished step; resume continues exactly here
                 self.save()
@@ -387,74 +510,38 @@ class Trainer:
             bar.close()
         return self.metrics
 
-    def _loop(self, last: int, bar, start: float) -> None:
+    def _out_of_time(self) -> bool:
+        return bool(self.config.minutes) and self.elapsed_s >= 60.0 * self.config.minutes
+
+    def _loop(self, last: int, bar) -> None:
         cfg = self.config
-        while self.step < last:
+        start, before = time.perf_counter(), self.elapsed_s
+        while self.step < last and not self._out_of_time():
             terms = self.train_step()
+            self.elapsed_s = before + time.perf_counter() - start
+            end = self.step == last or self._out_of_time()
             bar.update(1)
             if self.step % cfg.log_every == 0:
                 bar.set_postfix(
-                    rec_cm2=f"{terms['rec']:.3g}", lr=f"{learning_rate(cfg, self.step):.2g}"
+                    rec_cm2=f"{terms['rec']:.3g}",
+                    lr=f"{learning_rate(cfg, self.step, self.elapsed_s):.2g}",
                 )
-                self.log({"step": self.step, "time_s": time.perf_counter() - start, **terms})
-            if self.step % cfg.val_every == 0 or self.step == last:
+                self.log({"step": self.step, "time_s": self.elapsed_s, **terms})
+            if self.step % cfg.val_every == 0 or end:
                 if self.rank == 0:
                     self.metrics = {"step": self.step, **self.validate()}
                     self.log(
                         {
                             "step": self.step,
+                            "time_s": self.elapsed_s,
                             "val": {k: v for k, v in self.metrics.items() if k != "step"},
                         }
                     )
                     plot_curves(self.out / "log.jsonl", self.out / "curves.png")
-            if self.step % cfg.ckpt_every == 0 or self.step == last:
+            if self.step % cfg.ckpt_every == 0 or end:
                 self.save()
             if cfg.keep_every and self.step % cfg.keep_every == 0:
                 self.save(f"step_{self.step:06d}.pt")
-
-
-def plot_curves(log_path, png_path) -> None:
-    """Loss and validation-RMSE curves from a run's ``log.jsonl``, as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from sst_core.io import atomic_path
-
-    records = [json.loads(ln) for ln in Path(log_path).read_text().splitlines() if ln]
-    train = [r for r in records if "rec" in r]
-    val = [r for r in records if "val" in r]
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    if train:
-        steps = [r["step"] for r in train]
-        for key in ("rec", "dist", "edge", "adv", "disc"):
-            if key in train[0]:
-                ax1.plot(steps, [r[key] for r in train], label=key, lw=0.8)
-        ax1.set_yscale("log")
-        ax1.set_xlabel("step")
-        ax1.set_title("training losses (rec, dist in cm²)")
-        ax1.legend()
-    if val:
-        steps = [r["step"] for r in val]
-        for split in val[0]["val"]:
-            ax2.plot(
-                steps, [1000 * r["val"][split]["rmse_m"] for r in val], marker=".", label=split
-            )
-        ax2.plot(
-            steps,
-            [1000 * r["val"]["val_unseen_identity"]["copy_rmse_m"] for r in val],
-            "k--",
-            label="copy input (val_unseen_identity)",
-        )
-        ax2.set_xlabel("step")
-        ax2.set_ylabel("RMSE (mm)")
-        ax2.set_title("validation RMSE at full resolution")
-        ax2.legend(fontsize=7)
-    fig.tight_layout()
-    with atomic_path(png_path, force=True) as tmp:
-        fig.savefig(tmp, format="png", dpi=90)
-    plt.close(fig)
 
 
 def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> dict:

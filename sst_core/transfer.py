@@ -1,11 +1,22 @@
 """Transfer an identity's body shape onto posed frames: the public inference API.
 
+Meshes go into canonical frames before the network sees them and come back out of them
+(:mod:`sst_core.frames`), so the output follows the posed frames wherever they stand and
+whichever way they face, and the identity's own position and heading do not matter.
+
+Any topology works, as long as the identity and the frames are *in correspondence*: the
+same number of vertices, vertex ``i`` at the same place on the body in every mesh, and
+the same faces. The shipped model was trained on anny's ``notoes`` topology (12,272
+vertices); every layer is per vertex, so it also runs on anny's coarser topologies.
+
 The identity's AdaIN modulations are computed once per sequence; frames stream through
 the network in batches, so memory is bounded by the batch, not the sequence length.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from importlib import resources
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -14,8 +25,8 @@ import numpy as np
 import torch
 
 from sst_core.checkpoint import load_checkpoint
-from sst_core.errors import InputError
-from sst_core.model import Generator, centre_xy
+from sst_core.frames import Frame, canonical_inputs, identity_frame, pose_frame
+from sst_core.model import Generator
 
 PRETRAINED = "sst_pretrained.pt"
 
@@ -30,19 +41,90 @@ def load_pretrained(device: str | torch.device = "cpu") -> Generator:
     return load_checkpoint(pretrained_path(), device=device)
 
 
-def check_topology(model: Generator, n_vertices: int, path=None) -> None:
-    """Raise :class:`InputError` when meshes do not have the model's vertex count."""
-    expected = getattr(model, "n_vertices", None)
-    if expected is not None and n_vertices != expected:
-        raise InputError(
-            path,
-            f"has {n_vertices:,} vertices; the model expects {expected:,} "
-            f"(topology {getattr(model, 'topology', '?')})",
-        )
-
-
-def _device_of(model: Generator, device) -> torch.device:
+def _device_of(model, device) -> torch.device:
     return torch.device(device) if device is not None else next(model.parameters()).device
+
+
+def _faces_for(model, faces, device) -> torch.Tensor | None:
+    """The faces a model's inputs need (``None`` for models that read no normals)."""
+    if not model.config.normals:
+        return None
+    if faces is None:
+        raise ValueError("this model reads vertex normals: pass the meshes' faces")
+    return torch.as_tensor(np.asarray(faces), dtype=torch.int64, device=device)
+
+
+@dataclasses.dataclass
+class PreparedIdentity:
+    """An identity ready for many frames: its canonical form and its modulations.
+
+    Attributes
+    ----------
+    frame : Frame
+        Its canonical frame.
+    canonical : torch.Tensor
+        Its vertices in that frame, ``(B, V, 3)``.
+    style : list
+        The generator's modulations (``model.style``).
+    faces : torch.Tensor or None
+        Faces, when the model reads normals.
+    """
+
+    frame: Frame
+    canonical: torch.Tensor  # (B, V, 3)
+    style: list
+    faces: torch.Tensor | None
+
+    @property
+    def n_vertices(self) -> int:
+        """Vertices per mesh."""
+        return self.canonical.shape[1]
+
+
+def prepare_identity(model, identity: torch.Tensor, faces=None) -> PreparedIdentity:
+    """Canonical frame and modulations of identities ``(B, V, 3)`` (world coordinates)."""
+    faces_t = _faces_for(model, faces, identity.device)
+    frame = identity_frame(identity)
+    inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)
+    return PreparedIdentity(frame, inputs[..., :3], model.style(inputs), faces_t)
+
+
+def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch.Tensor:
+    """Posed frames ``(B, V, 3)`` in world coordinates -> outputs ``(B, V, 3)`` beside them."""
+    if pose.shape[1] != prepared.n_vertices:
+        raise ValueError(
+            f"frames have {pose.shape[1]:,} vertices, the identity {prepared.n_vertices:,}"
+        )
+    frame = pose_frame(pose, prepared.canonical)
+    out = model.deform(canonical_inputs(pose, frame, prepared.faces), prepared.style)
+    return frame.to_world(out.to(pose.dtype))
+
+
+def run_model(model, pose: torch.Tensor, identity: torch.Tensor, faces=None) -> torch.Tensor:
+    """One output per (pose, identity) pair, world coordinates in and out, ``(B, V, 3)``."""
+    return deform_world(model, pose, prepare_identity(model, identity, faces))
+
+
+@torch.no_grad()
+def predict(model, triplets, batch_size: int, device, faces=None) -> tuple:
+    """Run a model on triplets (:class:`sst_core.corpus.Triplets`) in batches.
+
+    Returns
+    -------
+    tuple
+        ``(predictions (K, V, 3) on the CPU, seconds spent in the model)``.
+    """
+    outputs, seconds = [], 0.0
+    for i in range(0, triplets.pose.shape[0], batch_size):
+        pose = triplets.pose[i : i + batch_size].to(device)
+        identity = triplets.identity[i : i + batch_size].to(device)
+        start = time.perf_counter()
+        out = run_model(model, pose, identity, faces)
+        if out.device.type == "cuda":
+            torch.cuda.synchronize(out.device)
+        seconds += time.perf_counter() - start
+        outputs.append(out.float().cpu())
+    return torch.cat(outputs), seconds
 
 
 @torch.no_grad()
@@ -52,6 +134,7 @@ def transfer_stream(
     frames: Iterable,
     batch_size: int = 8,
     device=None,
+    faces=None,
 ) -> Iterator[np.ndarray]:
     """Yield one ``(V, 3)`` output per ``(V, 3)`` input frame, in order.
 
@@ -60,39 +143,36 @@ def transfer_stream(
     model : Generator
         A loaded model (:func:`load_pretrained`, :func:`load_checkpoint`).
     identity_vertices : array-like
-        The target identity, ``(V, 3)`` metres.
+        The target identity, ``(V, 3)`` metres, Z up, anywhere, facing anywhere.
     frames : iterable of array-like
-        Posed frames ``(V, 3)``; read lazily, ``batch_size`` at a time.
+        Posed frames ``(V, 3)`` in correspondence with the identity; read lazily,
+        ``batch_size`` at a time.
     batch_size : int
         Frames per forward pass.
     device : str or torch.device, optional
         Where to run; defaults to the model's device.
+    faces : array-like, optional
+        ``(F, 3)`` triangles shared by every mesh; needed by models that read normals.
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be positive, got {batch_size}")
     device = _device_of(model, device)
     model = model.to(device).eval()
-    identity = torch.as_tensor(np.asarray(identity_vertices, dtype=np.float32), device=device)[None]
-    check_topology(model, identity.shape[1])
-    style = model.style(identity - centre_xy(identity))  # once per sequence
+    identity = torch.as_tensor(np.asarray(identity_vertices, dtype=np.float32), device=device)
+    prepared = prepare_identity(model, identity[None], faces)  # once per sequence
     pending = []
     for frame in frames:
         pending.append(np.asarray(frame, dtype=np.float32))
         if len(pending) == batch_size:
-            yield from _run(model, style, pending, device)
+            yield from _run(model, prepared, pending, device)
             pending = []
     if pending:
-        yield from _run(model, style, pending, device)
+        yield from _run(model, prepared, pending, device)
 
 
-def _run(model: Generator, style: list, frames: list, device) -> Iterator[np.ndarray]:
+def _run(model, prepared: PreparedIdentity, frames: list, device) -> Iterator[np.ndarray]:
     pose = torch.as_tensor(np.stack(frames), device=device)  # (b, V, 3)
-    if pose.shape[1] != style[0][0][0].shape[-1]:
-        raise ValueError(
-            f"frames have {pose.shape[1]} vertices, the identity {style[0][0][0].shape[-1]}"
-        )
-    out = model.deform(pose, style).float().cpu().numpy()
-    yield from out
+    yield from deform_world(model, pose, prepared).cpu().numpy()
 
 
 def transfer(
@@ -102,6 +182,7 @@ def transfer(
     batch_size: int = 8,
     device=None,
     progress: Callable[[int], None] | None = None,
+    faces=None,
 ) -> np.ndarray:
     """Give posed frames the identity's body shape.
 
@@ -110,15 +191,17 @@ def transfer(
     model : Generator
         A loaded model.
     identity_vertices : array-like
-        ``(V, 3)`` metres, Z up, feet at z=0.
+        ``(V, 3)`` metres, Z up.
     pose_vertices : array-like
-        ``(T, V, 3)`` (or ``(V, 3)`` for one frame) in the same vertex order.
+        ``(T, V, 3)`` (or ``(V, 3)`` for one frame) in correspondence with the identity.
     batch_size : int
         Frames per forward pass.
     device : str or torch.device, optional
         Where to run.
     progress : callable, optional
         Called with the number of frames done after each frame.
+    faces : array-like, optional
+        ``(F, 3)`` triangles shared by every mesh; needed by models that read normals.
 
     Returns
     -------
@@ -128,7 +211,7 @@ def transfer(
     Examples
     --------
     >>> model = load_pretrained()                             # doctest: +SKIP
-    >>> out = transfer(model, identity, frames)               # doctest: +SKIP
+    >>> out = transfer(model, identity, frames, faces=faces)  # doctest: +SKIP
     """
     poses = np.asarray(pose_vertices, dtype=np.float32)
     single = poses.ndim == 2
@@ -136,7 +219,8 @@ def transfer(
     if poses.ndim != 3 or poses.shape[-1] != 3:
         raise ValueError(f"pose_vertices must be (T, V, 3), got {poses.shape}")
     out = np.empty_like(poses)
-    for t, frame in enumerate(transfer_stream(model, identity_vertices, poses, batch_size, device)):
+    stream = transfer_stream(model, identity_vertices, poses, batch_size, device, faces)
+    for t, frame in enumerate(stream):
         out[t] = frame
         if progress is not None:
             progress(t + 1)

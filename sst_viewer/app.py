@@ -144,13 +144,10 @@ def open_viewer(
     outputs.check()
     if not outputs.any:
         backend.prepare(off_screen=False)
-    from sst_core.transfer import check_topology
-
     inputs = load_inputs(identity, seq_dir, gt_dir)
     outputs.check(len(inputs.poses))
     model = load_model(checkpoint)
-    check_topology(model, inputs.identity.shape[0], identity)
-    transfer_fn = model_transfer_fn(model, batch_size)
+    transfer_fn = model_transfer_fn(model, inputs.faces, batch_size)
     output = run_transfer(inputs, transfer_fn, model.fingerprint, cache_dir)
     return show_or_write(ViewerData.from_inputs(inputs, output), config, outputs)
 

@@ -87,8 +87,10 @@ def _label(strip: np.ndarray, text: str) -> np.ndarray:
     return np.asarray(image)
 
 
-def render_contact_sheet(path, topology: str = "notoes_collapse10pc", frames_per_motion: int = 5):
-    """Render every motion of the library, a few evenly spaced frames each.
+def render_contact_sheet(
+    path, topology: str = "notoes_collapse10pc", frames_per_motion: int = 5, names=None
+):
+    """Render motions, a few evenly spaced frames each (every library motion by default).
 
     Parameters
     ----------
@@ -98,6 +100,8 @@ def render_contact_sheet(path, topology: str = "notoes_collapse10pc", frames_per
         Body topology to pose.
     frames_per_motion : int
         Frames shown per motion, first and last included.
+    names : list of str, optional
+        Motions to show (random clips included); the keyframed library by default.
 
     Returns
     -------
@@ -112,7 +116,7 @@ def render_contact_sheet(path, topology: str = "notoes_collapse10pc", frames_per
     body = get_body(topology)
     rest = body.rest_shape([Identity("reference", {})])
     rows = []
-    for name in motion_names():
+    for name in motion_names() if names is None else names:
         motion = get_motion(name)
         idx = np.linspace(0, motion.n_frames - 1, frames_per_motion).round().astype(int)
         verts = body.pose(
@@ -128,9 +132,16 @@ def main(argv=None) -> int:
     parser.add_argument("path", help="PNG to write")
     parser.add_argument("--topology", default="notoes_collapse10pc")
     parser.add_argument("--frames", type=int, default=5, help="frames per motion")
+    parser.add_argument("--random", type=int, default=0, metavar="N",
+                        help="show the first N random training clips instead of the library")
     args = parser.parse_args(argv)
+    names = None
+    if args.random:
+        from sst_core.motions import random_motion_names
+
+        names = random_motion_names("random")[: args.random]
     try:
-        render_contact_sheet(args.path, args.topology, args.frames)
+        render_contact_sheet(args.path, args.topology, args.frames, names)
     except (OSError, ValueError) as err:
         print(f"sst: {err}", file=sys.stderr)
         return 2

@@ -120,12 +120,16 @@ def load_inputs(
         ground truth with a different number of frames.
     """
     identity = read_mesh(identity_path, expect_vertices=expect_vertices)
-    seq = read_sequence(seq_dir, expect_vertices=identity.vertices.shape[0])
+    expect = {
+        "expect_vertices": identity.vertices.shape[0],
+        "expected_by": f"the identity {Path(identity_path).name} has",
+    }
+    seq = read_sequence(seq_dir, **expect)
     if not np.array_equal(seq.faces, identity.faces):
         raise InputError(seq_dir, f"its faces differ from those of {identity_path}")
     gt = None
     if gt_dir is not None:
-        gt_seq = read_sequence(gt_dir, expect_vertices=identity.vertices.shape[0])
+        gt_seq = read_sequence(gt_dir, **expect)
         if len(gt_seq.vertices) != len(seq.vertices):
             raise InputError(
                 gt_dir, f"has {len(gt_seq.vertices)} frames; {seq_dir} has {len(seq.vertices)}"
@@ -205,11 +209,13 @@ def run_transfer(
     return output
 
 
-def model_transfer_fn(model, batch_size: int = 8) -> TransferFn:
-    """Wrap :func:`sst_core.transfer` on ``model`` as a :data:`TransferFn`."""
+def model_transfer_fn(model, faces: np.ndarray, batch_size: int = 8) -> TransferFn:
+    """Wrap :func:`sst_core.transfer` on ``model`` as a :data:`TransferFn` for meshes of ``faces``."""
     from sst_core.transfer import transfer
 
     def run(identity, poses, progress):
-        return transfer(model, identity, poses, batch_size=batch_size, progress=progress)
+        return transfer(
+            model, identity, poses, batch_size=batch_size, progress=progress, faces=faces
+        )
 
     return run

@@ -19,7 +19,7 @@ import pyvista as pv
 import torch
 import vtk
 
-from sst_core.body import vertex_normals
+from sst_core.geometry import vertex_normals
 from sst_viewer import backend
 from sst_viewer.config import ViewerConfig
 from sst_viewer.heatmap import ABOVE_COLOR, CMAP, Heatmap, build_heatmap

@@ -18,11 +18,10 @@ from sst_core.model import (
     PRESETS,
     AdaptiveResBlock,
     build_generator,
-    centre_xy,
     count_parameters,
 )
 from sst_core.train import TrainConfig, Trainer
-from sst_core.transfer import transfer
+from sst_core.transfer import run_model, transfer
 
 NPTS = ("npt", "npt_maxpool")
 
@@ -80,20 +79,21 @@ def test_shapes_and_bounded_coordinates(method, preset):
     nn.init.normal_(model.head.weight, std=100.0)  # saturate the tanh
     out = model(pose, identity)
     assert out.shape == pose.shape and out.dtype == pose.dtype
-    relative = out - centre_xy(pose)
-    assert relative.abs().max() <= NPT_SCALE + 1e-5
-    assert relative.abs().max() > 0.9 * NPT_SCALE
+    assert out.abs().max() <= NPT_SCALE + 1e-5  # in the pose's canonical frame
+    assert out.abs().max() > 0.9 * NPT_SCALE
 
 
 @pytest.mark.parametrize("method", NPTS)
 def test_output_is_placed_at_the_pose(method):
+    from sst_core.transfer import run_model
+
     pose, identity = _inputs(dtype=torch.float64)
     model = _model(method, dtype=torch.float64)
-    out = model(pose, identity)
-    shift = torch.tensor([0.7, -1.3, 0.0])
-    assert torch.allclose(model(pose + shift, identity), out + shift, atol=1e-10)
+    out = run_model(model, pose, identity)
+    shift = torch.tensor([0.7, -1.3, -0.4], dtype=torch.float64)
+    assert torch.allclose(run_model(model, pose + shift, identity), out + shift, atol=1e-10)
     # where the identity stands does not matter, only its shape
-    assert torch.allclose(model(pose, identity + shift), out, atol=1e-10)
+    assert torch.allclose(run_model(model, pose, identity + shift), out, atol=1e-10)
 
 
 @pytest.mark.parametrize("method", NPTS)
@@ -128,9 +128,9 @@ def test_max_pool_output_is_in_the_identity_vertex_order():
 def test_style_then_deform_equals_forward(method):
     pose, identity = _inputs(b=3, dtype=torch.float64)
     model = _model(method, dtype=torch.float64)
-    style = model.style(identity - centre_xy(identity))
+    style = model.style(identity)
     assert torch.allclose(model.deform(pose, style), model(pose, identity), atol=1e-10)
-    one = model.style(identity[:1] - centre_xy(identity[:1]))  # batch 1 broadcasts
+    one = model.style(identity[:1])  # batch 1 broadcasts
     assert torch.allclose(model.deform(pose, one), model(pose, identity[:1].expand(3, -1, -1)),
                           atol=1e-10)  # fmt: skip
 
@@ -140,7 +140,7 @@ def test_transfer_api_runs_baselines(method):
     pose, identity = _inputs(b=5)
     model = _model(method)
     out = transfer(model, identity[0].numpy(), pose.numpy(), batch_size=2)
-    expected = model(pose, identity[:1].expand(5, -1, -1)).detach().numpy()
+    expected = run_model(model, pose, identity[:1].expand(5, -1, -1)).detach().numpy()
     np.testing.assert_allclose(out, expected, atol=1e-4)  # float32: 0.1 mm
 
 
@@ -155,7 +155,7 @@ def test_copy_input_is_the_pose_without_parameters():
 def test_trains_through_the_trainer_and_round_trips(method, tiny_corpus, tmp_path):
     config = TrainConfig(
         corpus=str(tiny_corpus), out=str(tmp_path / method), preset="tiny", method=method,
-        steps=3, batch=2, vertices=128, warmup=1, dist_vertices=32, val_every=3,
+        steps=3, batch=2, max_vertices=128, warmup=1, dist_vertices=32, val_every=3,
         val_triplets=4, ckpt_every=3, log_every=1,
     )  # fmt: skip
     trainer = Trainer(config)
@@ -169,7 +169,12 @@ def test_trains_through_the_trainer_and_round_trips(method, tiny_corpus, tmp_pat
     assert read_checkpoint(path)["method"] == method
     loaded = load_checkpoint(path)
     assert type(loaded) is type(trainer.generator)
+    assert loaded.config.normals  # the trainer's default recipe reads normals
     pose, identity = _inputs(v=615)
+    faces = trainer.corpus.faces
     trainer.generator.eval()
     with torch.no_grad():
-        assert torch.allclose(loaded(pose, identity), trainer.generator(pose, identity))
+        assert torch.allclose(
+            run_model(loaded, pose, identity, faces),
+            run_model(trainer.generator, pose, identity, faces),
+        )

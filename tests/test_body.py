@@ -2,7 +2,15 @@ import numpy as np
 import pytest
 import torch
 
-from sst_core.body import BodyModel, Garment, Identity, garment_offsets, get_body, vertex_normals
+from sst_core.body import (
+    GARMENT_KINDS,
+    BodyModel,
+    Garment,
+    Identity,
+    garment_offsets,
+    get_body,
+    vertex_normals,
+)
 
 TOPO = "notoes_collapse5pc"
 
@@ -67,18 +75,15 @@ def test_vertical_translation_scales_with_leg_length(body):
     np.testing.assert_allclose(moved[:, :, 2].mean(1).numpy(), 0.2 * rest.stride.numpy(), atol=1e-5)
 
 
-@pytest.mark.parametrize("kind", ["shirt", "skirt", "backpack", "hood"])
-def test_garment_offsets_are_smooth_and_local(body, kind):
+@pytest.mark.parametrize("kind", GARMENT_KINDS)
+def test_garment_offsets_are_local(body, kind):
+    """Each garment moves part of the body, by about its amount (smoothness: test_garments)."""
     plain = Identity("p", {})
     dressed = Identity("d", {}, garments=(Garment(kind, 0.05),))
     diff = (body.rest_vertices([dressed]) - body.rest_vertices([plain]))[0].norm(dim=-1)
-    assert 0.02 < float(diff.max()) <= 0.05 + 1e-6
+    # the skirt also draws the inner thighs together, by up to 7 cm
+    assert 0.02 < float(diff.max()) <= 0.05 + (0.07 if kind == "skirt" else 1e-6)
     assert float((diff > 1e-3).float().mean()) < 0.6  # a garment covers part of the body
-    verts = body.rest_vertices([plain])[0]
-    edges = torch.cat([body.faces_t[:, [0, 1]], body.faces_t[:, [1, 2]], body.faces_t[:, [2, 0]]])
-    jump = (diff[edges[:, 0]] - diff[edges[:, 1]]).abs()
-    length = (verts[edges[:, 0]] - verts[edges[:, 1]]).norm(dim=-1)
-    assert float((jump / length).max()) < 1.2  # no tearing: offset changes < 1.2 mm per mm
 
 
 def test_garment_offsets_follow_the_skinning(body):

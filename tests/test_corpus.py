@@ -84,9 +84,36 @@ def test_training_triplets(tiny_corpus):
     assert all(corpus.identity_split[i] == "train" for i in batch.target)
     again = corpus.sample("train", 5, np.random.default_rng(3))
     assert torch.equal(batch.gt, again.gt)
-    framed = corpus.sample("train", 2, np.random.default_rng(4), identity_frame=True)
+    framed = corpus.sample("train", 2, np.random.default_rng(4), identity_posed=1.0)
     neutral = corpus.neutral(framed.target)
-    assert float((framed.identity - neutral).norm(dim=-1).max()) > 0.01
+    assert (framed.identity_motion >= 0).all()
+    assert (framed.identity - neutral).norm(dim=-1).amax(dim=1).min() > 0.01
+    plain = corpus.sample("train", 4, np.random.default_rng(4))
+    assert (plain.identity_motion == -1).all()
+    assert torch.equal(plain.identity, corpus.neutral(plain.target))
+
+
+def test_random_share_picks_the_motion_kind(tiny_corpus):
+    corpus = Corpus(tiny_corpus)
+    split_of = [m["split"] for m in corpus.motions]
+    only_random = corpus.sample("train", 6, np.random.default_rng(0), random_share=1.0)
+    assert all(split_of[m] == "random" for m in only_random.motion)
+    only_library = corpus.sample("train", 6, np.random.default_rng(0), random_share=0.0)
+    assert all(split_of[m] == "train" for m in only_library.motion)
+
+
+def test_new_validation_splits(tiny_corpus):
+    corpus = Corpus(tiny_corpus)
+    split_of = [m["split"] for m in corpus.motions]
+    random = corpus.eval_triplets("val_random_pose")
+    assert all(split_of[m] == "random_val" for m in random.motion)
+    assert all(corpus.identity_split[i] == "val" for i in random.target)
+    posed = corpus.eval_triplets("val_posed_identity")
+    assert all(split_of[m] == "heldout" for m in posed.identity_motion)
+    assert all(split_of[m] == "train" for m in posed.motion)
+    # the identity mesh is the target in the held-out frame, exactly
+    again = corpus.pose_frames(posed.target[:2], posed.identity_motion[:2], posed.identity_frame[:2])
+    torch.testing.assert_close(posed.identity[:2], again)
 
 
 def test_eval_triplets_read_only_the_rows_asked_for(tiny_corpus):

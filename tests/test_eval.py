@@ -26,7 +26,7 @@ def checkpoints(tiny_corpus, tmp_path_factory):
     for name, method, disc in (("proposed_with_d", "sst", True), ("npt", "npt", False)):
         config = TrainConfig(
             corpus=str(tiny_corpus), out=str(root / name), preset="tiny", method=method,
-            steps=2, batch=2, vertices=128, warmup=1, dist_vertices=32, val_every=2,
+            steps=2, batch=2, max_vertices=128, warmup=1, dist_vertices=32, val_every=2,
             val_triplets=4, ckpt_every=2, discriminator=disc,
         )  # fmt: skip
         Trainer(config).fit(progress=False)
@@ -155,15 +155,16 @@ def test_duplicate_or_reserved_names(tiny_corpus, checkpoints, tmp_path, capsys)
     assert not out.exists()
 
 
-def test_checkpoint_of_another_topology_is_refused(tiny_corpus, checkpoints, tmp_path, capsys):
+def test_checkpoint_of_another_topology_is_evaluated(tiny_corpus, checkpoints, tmp_path):
+    """Trained on 12,272 vertices, run on the corpus's 615: the topology is information."""
     data = read_checkpoint(checkpoints["npt"])
-    data["n_vertices"] = 12272
-    wrong = save_checkpoint(tmp_path / "wrong.pt", data)
+    data["n_vertices"], data["topology"] = 12272, "notoes"
+    other = save_checkpoint(tmp_path / "other.pt", data)
     out = tmp_path / "out"
-    args = ["--corpus", str(tiny_corpus), "--method", f"npt={wrong}", "--out", str(out)]
-    assert main(args) == 2
-    assert "12,272 vertices" in _one_error_line(capsys)
-    assert not out.exists()
+    args = ["--corpus", str(tiny_corpus), "--method", f"npt={other}", "--out", str(out)]
+    assert main(args) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["meta"]["checkpoints"]["npt"]["n_vertices"] == 12272
 
 
 def test_parse_method():

@@ -280,14 +280,14 @@ def test_non_finite(tmp_path, body):
     error(e, path, "3 of 615 vertices have non-finite coordinates")
 
 
-def test_vertex_count_against_the_model(tmp_path, body):
+def test_vertex_count_against_the_identity(tmp_path, body):
     path = write_mesh(tmp_path / "body.ply", *body)
     with pytest.raises(InputError) as e:
-        read_mesh(path, expect_vertices=12272, topology="notoes")
-    error(e, path, "has 615 vertices; the model expects 12,272 (topology notoes)")
+        read_mesh(path, expect_vertices=12272, expected_by="the identity a.ply has")
+    error(e, path, "has 615 vertices; the identity a.ply has 12,272")
     with pytest.raises(InputError) as e:
         read_sequence(tmp_path, expect_vertices=1229)
-    error(e, path, "has 615 vertices; the model expects 1,229")
+    error(e, path, "has 615 vertices; expected 1,229")
 
 
 @pytest.mark.parametrize(

@@ -11,7 +11,6 @@ from sst_core.model import (
     Generator,
     ModelConfig,
     build_generator,
-    centre_xy,
     count_parameters,
 )
 
@@ -111,28 +110,33 @@ def test_layers_are_per_vertex_up_to_instance_norm_statistics():
 def test_style_once_equals_forward():
     g = _perturbed()
     pose, identity = torch.rand(4, 30, 3), torch.rand(1, 30, 3)
-    style = g.style(identity - centre_xy(identity))  # batch 1 broadcasts over the frames
+    style = g.style(identity)  # batch 1 broadcasts over the frames
     torch.testing.assert_close(g.deform(pose, style), g(pose, identity.expand(4, -1, -1)))
 
 
-def test_explicit_centres_equal_the_default_ones():
-    g = _perturbed()
-    pose, identity = torch.rand(2, 30, 3), torch.rand(2, 30, 3)
-    torch.testing.assert_close(
-        g(pose, identity, centre_xy(pose), centre_xy(identity)), g(pose, identity)
-    )
+def test_world_translation_and_heading_do_not_matter():
+    """Through run_model: moving or turning pose and identity moves or turns the output."""
+    from sst_core.frames import rotation_z
+    from sst_core.transfer import run_model
+
+    g = _perturbed().double()
+    pose = torch.rand(2, 30, 3, dtype=torch.float64) * torch.tensor([0.5, 0.3, 1.7]).double()
+    identity = pose.flip(0) * 1.1
+    out = run_model(g, pose, identity)
+    shift = torch.tensor([0.7, -1.3, -0.9], dtype=torch.float64)
+    torch.testing.assert_close(run_model(g, pose + shift, identity - 3 * shift), out + shift)
+    turn = rotation_z(torch.tensor([2.1, -0.7], dtype=torch.float64)).transpose(1, 2)
+    other = rotation_z(torch.tensor([0.3, 1.9], dtype=torch.float64)).transpose(1, 2)
+    torch.testing.assert_close(run_model(g, pose @ turn, identity @ other), out @ turn)
 
 
-def test_centre_xy_keeps_z():
-    v = torch.tensor([[[0.0, 0.0, 0.0], [2.0, 4.0, 1.8]]])
-    torch.testing.assert_close(centre_xy(v), torch.tensor([[[1.0, 2.0, 0.0]]]))
-
-
-def test_horizontal_translation_is_equivariant():
-    g = _perturbed()
-    pose, identity = torch.rand(2, 30, 3), torch.rand(2, 30, 3)
-    shift = torch.tensor([0.7, -1.3, 0.0])
-    torch.testing.assert_close(g(pose + shift, identity + shift), g(pose, identity) + shift)
+def test_normals_config_adds_three_input_channels_everywhere():
+    config = ModelConfig(encoder=(8, 8, 8), decoder=(8, 8, 8), normals=True)
+    g = Generator(config)
+    assert config.in_channels == 6 and g.encoder[0].in_channels == 6
+    assert all(b.norm1.gamma.in_channels == 6 for b in g.blocks)
+    assert ModelConfig.from_dict(config.to_dict()) == config
+    assert g(torch.rand(2, 20, 6), torch.rand(2, 20, 6)).shape == (2, 20, 3)
 
 
 def test_discriminator_accepts_any_vertex_count():
@@ -144,6 +148,6 @@ def test_discriminator_accepts_any_vertex_count():
 def test_batched_forward_equals_one_frame_at_a_time_in_float64():
     g = _perturbed().double()
     pose, identity = torch.rand(5, 40, 3, dtype=torch.float64), torch.rand(1, 40, 3).double()
-    style = g.style(identity - centre_xy(identity))
+    style = g.style(identity)
     one = torch.cat([g.deform(pose[i : i + 1], style) for i in range(5)])
     torch.testing.assert_close(g.deform(pose, style), one, rtol=0, atol=1e-12)

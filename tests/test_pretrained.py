@@ -47,7 +47,7 @@ def test_demo_is_unseen_identity_and_held_out_motion(demo):
 
 def test_beats_the_copy_floor_by_three_times_on_the_demo(demo):
     model = sst_core.load_pretrained()
-    out = sst_core.transfer(model, demo["identity"], demo["seq"])
+    out = sst_core.transfer(model, demo["identity"], demo["seq"], faces=demo["faces"])
     ours = float(np.mean(rmse(out, demo["gt"])))
     floor = float(np.mean(rmse(demo["seq"], demo["gt"])))
     print(f"demo RMSE: model {ours * 1000:.1f} mm, copy floor {floor * 1000:.1f} mm")

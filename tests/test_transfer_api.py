@@ -8,7 +8,7 @@ from sst_core.checkpoint import export_checkpoint, load_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.errors import InputError
 from sst_core.model import Generator
-from sst_core.transfer import transfer, transfer_stream
+from sst_core.transfer import run_model, transfer, transfer_stream
 
 # float32 kernels round differently by batch size (up to ~20 um seen here; float64 agrees
 # exactly, see test_model): 0.1 mm is far below the model's accuracy
@@ -36,8 +36,10 @@ def test_style_caching_transfer_equals_the_plain_forward(tiny_checkpoint, meshes
     identity, frames = meshes
     out = transfer(model, identity, frames, batch_size=3)
     with torch.no_grad():
-        plain = model(
-            torch.from_numpy(frames), torch.from_numpy(identity)[None].expand(len(frames), -1, -1)
+        plain = run_model(
+            model,
+            torch.from_numpy(frames),
+            torch.from_numpy(identity)[None].expand(len(frames), -1, -1),
         )
     np.testing.assert_allclose(out, plain.numpy(), atol=ATOL, rtol=0)
     assert np.abs(out - frames).max() > 1e-3  # the model does move the vertices
@@ -81,11 +83,12 @@ def test_single_frame_in_single_frame_out_and_progress(tiny_checkpoint, meshes):
     assert done == list(range(1, len(frames) + 1))
 
 
-def test_wrong_vertex_count_is_an_input_error(tiny_checkpoint, meshes):
+def test_any_vertex_count_in_correspondence_and_bad_arguments(tiny_checkpoint, meshes):
     model = load_checkpoint(tiny_checkpoint)
     identity, frames = meshes
-    with pytest.raises(InputError, match="model expects 615"):
-        transfer(model, identity[:600], frames[:, :600])
+    # the checkpoint's 615-vertex topology is information, not a gate: per-vertex layers
+    # run on any mesh whose identity and frames are in correspondence
+    assert transfer(model, identity[:600], frames[:, :600]).shape == (len(frames), 600, 3)
     with pytest.raises(ValueError, match="vertices"):
         transfer(model, identity, frames[:, :600])
     with pytest.raises(ValueError, match="batch_size"):

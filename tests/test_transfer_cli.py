@@ -10,7 +10,8 @@ import trimesh
 
 from sst_core.checkpoint import load_checkpoint
 from sst_core.cli.transfer import main
-from sst_core.io import read_mesh, read_sequence
+from sst_core.body import Identity
+from sst_core.io import read_mesh, read_sequence, write_mesh, z_up_to_y_up
 from sst_core.transfer import transfer
 
 
@@ -59,6 +60,12 @@ def test_existing_output_needs_force(tiny_example, tiny_checkpoint, tmp_path, ca
     assert trimesh.load(out / "frame_0000.ply", process=False).vertices.shape == (615, 3)
 
 
+def on_screen(stderr: str) -> list:
+    """The lines a terminal shows: a carriage return overwrites, a cleared bar is gone."""
+    lines = (line.rsplit("\r", 1)[-1].strip() for line in stderr.split("\n"))
+    return [line for line in lines if line]
+
+
 def bad_sequence(tmp_path, tiny_example, kind):
     seq = tmp_path / f"seq_{kind}"
     shutil.copytree(tiny_example.seq, seq)
@@ -99,17 +106,31 @@ def test_bad_sequences_exit_2_and_write_nothing(
         capsys, tiny_example.identity, seq, "-o", out, "--checkpoint", tiny_checkpoint
     )
     assert status == 2
-    assert len(err.splitlines()) == 1 and err.startswith("sst-transfer: error: ")
-    assert words in err
+    shown = on_screen(err)
+    assert len(shown) == 1 and shown[0].startswith("sst-transfer: error: ")
+    assert words in shown[0]
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
-def test_topology_mismatch_names_both_counts(tiny_example, tmp_path, capsys):
-    """The shipped model expects 12,272 vertices; a 615-vertex identity is refused."""
-    status, err = run(capsys, tiny_example.identity, tiny_example.seq, "-o", tmp_path / "o")
+def test_any_topology_in_correspondence_is_accepted(tiny_example, tmp_path, capsys):
+    """The shipped model was trained at 12,272 vertices; a 615-vertex pair still runs."""
+    status, _ = run(capsys, tiny_example.identity, tiny_example.seq, "-o", tmp_path / "o")
+    assert status == 0
+    assert len(list((tmp_path / "o").iterdir())) == len(list(tiny_example.seq.iterdir()))
+
+
+def test_identity_and_sequence_counts_differ(tiny_example, tmp_path, capsys):
+    """Different vertex counts: one line naming both counts, exit 2, nothing written."""
+    from sst_core.body import get_body
+
+    other = get_body("notoes_collapse10pc")
+    identity = write_mesh(tmp_path / "big.ply", other.rest_vertices([Identity("x", {})])[0].numpy(),
+                          other.faces)  # fmt: skip
+    status, err = run(capsys, identity, tiny_example.seq, "-o", tmp_path / "o")
     assert status == 2
-    assert "615" in err and "12,272" in err and "notoes" in err
+    shown = on_screen(err)
+    assert len(shown) == 1 and "615" in shown[0] and "1,229" in shown[0] and "big.ply" in shown[0]
     assert not (tmp_path / "o").exists()
 
 
@@ -130,3 +151,21 @@ def test_console_script_has_no_traceback(tiny_example, tmp_path):
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def test_y_up_inputs_give_y_up_outputs(tiny_example, tiny_checkpoint, tmp_path, capsys):
+    """With --y-up, outputs come back in the user's own frame, equal to the Z-up run turned."""
+    seq = read_sequence(tiny_example.seq)
+    ident = read_mesh(tiny_example.identity)
+    y_seq = tmp_path / "y_seq"
+    y_seq.mkdir()
+    for path, v in zip(seq.paths, seq.vertices):
+        write_mesh(y_seq / path.name, z_up_to_y_up(v), seq.faces)
+    y_ident = write_mesh(tmp_path / "y_identity.ply", z_up_to_y_up(ident.vertices), ident.faces)
+    ckpt = ("--checkpoint", tiny_checkpoint)
+    assert run(capsys, tiny_example.identity, tiny_example.seq, "-o", tmp_path / "z", *ckpt)[0] == 0
+    assert run(capsys, y_ident, y_seq, "-o", tmp_path / "y", "--y-up", *ckpt)[0] == 0
+    names = [p.name for p in seq.paths]
+    z_out = np.stack([trimesh.load(tmp_path / "z" / n, process=False).vertices for n in names])
+    y_out = np.stack([trimesh.load(tmp_path / "y" / n, process=False).vertices for n in names])
+    np.testing.assert_allclose(y_out, z_up_to_y_up(z_out), atol=1e-5)

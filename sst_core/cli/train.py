@@ -19,7 +19,7 @@ from sst_core.checkpoint import export_checkpoint
 from sst_core.cli.common import run
 from sst_core.corpus import Corpus
 from sst_core.model import PRESETS
-from sst_core.train import TrainConfig, train
+from sst_core.train import LOSS_KINDS, TrainConfig, train
 
 
 def parser() -> argparse.ArgumentParser:
@@ -30,9 +30,13 @@ def parser() -> argparse.ArgumentParser:
         if field.name in ("weights", "discriminator", "amp"):
             continue
         value = getattr(defaults, field.name)
-        kwargs = {"choices": list(PRESETS)} if field.name == "preset" else {}
+        kwargs = {"preset": {"choices": list(PRESETS)}, "loss": {"choices": list(LOSS_KINDS)}}
+        kwargs = kwargs.get(field.name, {})
         flag = f"--{field.name.replace('_', '-')}"
-        p.add_argument(flag, type=type(value), default=value, **kwargs)
+        if isinstance(value, bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value)
+        else:
+            p.add_argument(flag, type=type(value), default=value, **kwargs)
     p.add_argument("--no-discriminator", action="store_true", help="the paper's variant without D")
     p.add_argument("--no-amp", action="store_true", help="no bf16 autocast on CUDA")
     for name in ("adversarial", "reconstruction", "edge", "distance"):

@@ -1,8 +1,8 @@
-"""The motion library: keyframed clips on anny's rig, and anny's own walk cycle.
+"""The motion library: keyframed clips on anny's rig, anny's own walk cycle, random clips.
 
 Every clip is built deterministically from keyframes in code (:mod:`.keyframes`),
 interpolated smoothly (:mod:`.spline`) and grounded on the reference body
-(:mod:`.library`).
+(:mod:`.library`). Random clips (:mod:`.random_poses`) widen the pose distribution.
 
 Examples
 --------
@@ -13,6 +13,22 @@ Examples
 (104, 3)
 """
 
-from sst_core.motions.library import FPS, Motion, build_motion, get_motion, motion_names
+from sst_core.motions.library import (
+    FPS,
+    Motion,
+    all_motion_names,
+    build_motion,
+    get_motion,
+    motion_names,
+)
+from sst_core.motions.random_poses import random_motion_names
 
-__all__ = ["FPS", "Motion", "build_motion", "get_motion", "motion_names"]
+__all__ = [
+    "FPS",
+    "Motion",
+    "all_motion_names",
+    "build_motion",
+    "get_motion",
+    "motion_names",
+    "random_motion_names",
+]

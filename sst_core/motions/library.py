@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from scipy.ndimage import gaussian_filter1d
 
+from sst_core.motions import random_poses
 from sst_core.motions.keyframes import CLIPS, Clip
 from sst_core.motions.rig import pose_rotvecs
 from sst_core.motions.spline import interpolate, unwrap_rotvecs
@@ -229,8 +230,26 @@ def solve_translation(clip: Clip, rotvecs: np.ndarray) -> np.ndarray:
     return out
 
 
+def build_random_motion(name: str) -> Motion:
+    """A random clip (:mod:`.random_poses`), grounded: lowest vertex on the floor."""
+    body, _, _ = _grounding_body()
+    seed, _ = random_poses.parse_name(name)
+    rotvecs = random_poses.random_rotvecs(name, body.bone_labels)
+    translation = np.zeros((len(rotvecs), 3))
+    translation[:, 2] = -pose_reference(rotvecs)[..., 2].min(axis=1)
+    rotvecs = rotvecs.astype(np.float32)
+    translation = translation.astype(np.float32)
+    rotvecs.setflags(write=False)  # shared by the cache
+    translation.setflags(write=False)
+    split = random_poses.SPLIT_OF_SEED[seed]
+    return Motion(name=name, split=split, rotvecs=rotvecs, translation=translation,
+                  fps=FPS, tags=("random",))  # fmt: skip
+
+
 def build_motion(name: str) -> Motion:
     """Build a motion from scratch (uncached; see :func:`get_motion`)."""
+    if name.startswith("random_"):
+        return build_random_motion(name)
     if name not in CLIPS:
         raise KeyError(f"unknown motion {name!r}; valid: {', '.join(motion_names())}")
     clip = CLIPS[name]
@@ -271,6 +290,11 @@ def motion_names(split: str | None = None) -> list:
     if split not in (None, "train", "heldout"):
         raise ValueError(f"unknown split {split!r}; valid: train, heldout")
     return [name for name, clip in CLIPS.items() if split is None or clip.split == split]
+
+
+def all_motion_names() -> list:
+    """The keyframed library's names, then the random clips' (every motion of a corpus)."""
+    return motion_names() + random_poses.random_motion_names()
 
 
 @functools.lru_cache(maxsize=None)

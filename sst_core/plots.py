@@ -1,0 +1,97 @@
+"""Figures of training runs: one run's curves, and a recipe study at equal wall time.
+
+Both read ``log.jsonl`` files (:meth:`sst_core.train.Trainer.log`) and write PNGs
+atomically; matplotlib is imported only when a figure is made.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from sst_core.io import atomic_path
+
+
+def read_log(log_path) -> list:
+    """The records of a run's ``log.jsonl``, in order."""
+    return [json.loads(ln) for ln in Path(log_path).read_text().splitlines() if ln]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_curves(log_path, png_path) -> None:
+    """Loss and validation-RMSE curves from a run's ``log.jsonl``, as a PNG."""
+    plt = _pyplot()
+    records = read_log(log_path)
+    train = [r for r in records if "rec" in r]
+    val = [r for r in records if "val" in r]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    if train:
+        steps = [r["step"] for r in train]
+        for key in ("rec", "dist", "edge", "adv", "disc"):
+            if key in train[0]:
+                ax1.plot(steps, [r[key] for r in train], label=key, lw=0.8)
+        ax1.set_yscale("log")
+        ax1.set_xlabel("step")
+        ax1.set_title("training losses (rec, dist in cm²)")
+        ax1.legend()
+    if val:
+        steps = [r["step"] for r in val]
+        for split in val[0]["val"]:
+            ax2.plot(
+                steps, [1000 * r["val"][split]["rmse_m"] for r in val], marker=".", label=split
+            )
+        ax2.plot(
+            steps,
+            [1000 * r["val"]["val_unseen_identity"]["copy_rmse_m"] for r in val],
+            "k--",
+            label="copy input (val_unseen_identity)",
+        )
+        ax2.set_xlabel("step")
+        ax2.set_ylabel("RMSE (mm)")
+        ax2.set_title("validation RMSE at full resolution")
+        ax2.legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(png_path, force=True) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)
+    plt.close(fig)
+
+
+def plot_study(runs: dict, png_path, splits=("val_unseen_identity", "val_random_pose",
+               "val_posed_identity")) -> None:  # fmt: skip
+    """Validation RMSE against training wall time for several runs, one panel per split.
+
+    Parameters
+    ----------
+    runs : dict
+        ``{label: log.jsonl path}``.
+    png_path : path-like
+        PNG to write.
+    splits : tuple of str
+        Splits to plot.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(splits), figsize=(4.2 * len(splits), 3.6), sharey=False)
+    for label, log_path in runs.items():
+        val = [r for r in read_log(log_path) if "val" in r]
+        minutes = [r["time_s"] / 60.0 for r in val]
+        for ax, split in zip(axes, splits):
+            ax.plot(minutes, [1000 * r["val"][split]["rmse_m"] for r in val], marker=".",
+                    label=label)  # fmt: skip
+    for ax, split in zip(axes, splits):
+        ax.set_title(split, fontsize=9)
+        ax.set_xlabel("training wall time (min)")
+        ax.set_ylabel("RMSE (mm)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(png_path, force=True) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)
+    plt.close(fig)
