@@ -23,7 +23,8 @@ import numpy as np
 import torch
 from harness import Row, machine, measure_interleaved, table
 
-from sst_core.model import PRESETS, build_generator
+from sst_core.generators import build_generator
+from sst_core.model import PRESETS
 from sst_core.transfer import transfer_stream
 
 N_VERTICES = 12_272  # anny "notoes"

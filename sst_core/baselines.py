@@ -31,7 +31,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sst_core.model import GENERATORS, AdaptiveResBlock, Generator, ModelConfig
+from sst_core.model import AdaptiveResBlock, Generator, ModelConfig
 
 NPT_SCALE = 2.0  # NPT's output is 2 * tanh(.), metres
 
@@ -173,7 +173,3 @@ class CopyInput(nn.Module):
     def forward(self, pose: torch.Tensor, identity: torch.Tensor) -> torch.Tensor:
         """The coordinates of ``pose (B, V, C_in)`` themselves, ``(B, V, 3)``."""
         return pose[..., :3]
-
-
-GENERATORS.update(npt=NeuralPoseTransfer, npt_maxpool=NeuralPoseTransferMaxPool,
-                  copy_input=CopyInput, sst_absolute=AbsoluteOutput)  # fmt: skip

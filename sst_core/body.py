@@ -517,7 +517,7 @@ class BodyModel:
         verts[..., 2] += rest.floor_shift.expand(batch)[:, None]
         return verts  # (B, V, 3)
 
-    def rest_vertices(self, identities) -> torch.Tensor:
+    def neutral_vertices(self, identities) -> torch.Tensor:
         """Identities in the neutral A-pose, feet on the floor, ``(B, V, 3)``."""
         return self.pose(self.rest_shape(identities), *self.neutral_pose(len(identities)))
 

@@ -13,7 +13,9 @@ A checkpoint is a ``torch.save`` dict::
     corpus          {"seed", "digest"} of the corpus trained on
     metrics         last validation metrics
     generator       state dict (fp16 in exported models)
-    discriminator, optimizers, scheduler, rng   (training checkpoints only)
+    elapsed_s       training wall time so far
+    discriminator, g_opt, d_opt, rng   (training checkpoints only; the learning rate is
+                    recomputed from the step, so no scheduler state is saved)
 """
 
 from __future__ import annotations
@@ -24,9 +26,10 @@ from pathlib import Path
 
 import torch
 
+from sst_core.atomic import atomic_write_bytes
 from sst_core.errors import InputError
-from sst_core.io import atomic_write_bytes
-from sst_core.model import Generator, ModelConfig, build_generator
+from sst_core.generators import build_generator
+from sst_core.model import Generator, ModelConfig
 
 FORMAT = 2  # 1: inputs centred on the horizontal bounding box, z above the floor
 NORMALISATION = (

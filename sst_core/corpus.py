@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io as _bytes_io
 import json
 from pathlib import Path
 
@@ -35,9 +34,9 @@ import torch
 from tqdm import tqdm
 
 from sst_core import motions as motion_library
+from sst_core.atomic import atomic_write_bytes, npy_bytes
 from sst_core.body import DEFAULT_TOPOLOGY, BodyModel, Identity, RestShape, get_body
 from sst_core.identities import DETAIL_IDENTITIES, VALIDATION_IDENTITIES, training_identities
-from sst_core.io import atomic_write_bytes
 
 FORMAT_VERSION = 2
 SPLITS = (
@@ -138,12 +137,6 @@ def split_definition(split: str) -> tuple:
     return table[split]
 
 
-def _npy_bytes(array: np.ndarray) -> bytes:
-    buffer = _bytes_io.BytesIO()
-    np.save(buffer, np.ascontiguousarray(array), allow_pickle=False)
-    return buffer.getvalue()
-
-
 def _json_bytes(obj) -> bytes:
     return (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode()
 
@@ -228,26 +221,26 @@ def build_corpus(out, config: CorpusConfig = CorpusConfig(), progress: bool = Tr
         if builder.done(part):
             continue
         if part == "faces":
-            builder.write("faces.npy", _npy_bytes(body.faces.astype(np.int64)))
+            builder.write("faces.npy", npy_bytes(body.faces.astype(np.int64)))
         elif part == "identities":
             arrays = rest_arrays(body, [i for i, _ in identities])
             for key, value in arrays.items():
-                builder.write(f"identities/{key}.npy", _npy_bytes(value))
+                builder.write(f"identities/{key}.npy", npy_bytes(value))
         elif part == "motions":
             for name in builder.motion_names:
                 motion = motion_library.get_motion(name)
-                builder.write(f"motions/{name}.rotvecs.npy", _npy_bytes(motion.rotvecs))
-                builder.write(f"motions/{name}.translation.npy", _npy_bytes(motion.translation))
+                builder.write(f"motions/{name}.rotvecs.npy", npy_bytes(motion.rotvecs))
+                builder.write(f"motions/{name}.translation.npy", npy_bytes(motion.translation))
         else:
             split = part.split("/", 1)[1]
             reader = Corpus(builder.out, _manifest=_manifest(builder, identities))
             rng = np.random.default_rng([config.seed, SPLITS.index(split)])
             batch = reader.sample(split, config.eval_triplets, rng)
             for key in ("pose", "identity", "gt"):
-                builder.write(f"eval/{split}/{key}.npy", _npy_bytes(getattr(batch, key).numpy()))
+                builder.write(f"eval/{split}/{key}.npy", npy_bytes(getattr(batch, key).numpy()))
             for key in INDEX_ARRAYS:
                 builder.write(
-                    f"eval/{split}/{key}.npy", _npy_bytes(getattr(batch, key).astype(np.int64))
+                    f"eval/{split}/{key}.npy", npy_bytes(getattr(batch, key).astype(np.int64))
                 )
         builder.finish_part(part)
     manifest = _manifest(builder, identities)
@@ -340,6 +333,17 @@ class Corpus:
     def rest_shape(self, indices) -> RestShape:
         """Stored rest shapes of identities, batched."""
         return self._shapes.take(np.asarray(indices))
+
+    def garment_offsets(self, indices) -> torch.Tensor:
+        """Length of each vertex's garment offset in the rest pose, ``(B, V)`` metres.
+
+        The rest shape with the identity's garments minus the same identity without them
+        (phenotype and local changes kept), so zero for identities without garments.
+        """
+        idents = [self.identities[int(i)] for i in np.asarray(indices)]
+        bare = [dataclasses.replace(i, garments=()) for i in idents]
+        dressed = self.body.rest_shape(idents).vertices
+        return (dressed - self.body.rest_shape(bare).vertices).norm(dim=-1)  # (B, V)
 
     def neutral(self, indices) -> torch.Tensor:
         """Identities in the neutral pose, ``(B, V, 3)``."""

@@ -7,7 +7,7 @@ Layout::
     out/gt/frame_0000.ply     target identity in the same motion (ground truth)
 
 A folder is written under a temporary name and renamed into place
-(:func:`sst_core.io.atomic_folder`), so an interrupted export leaves nothing
+(:func:`sst_core.atomic.atomic_folder`), so an interrupted export leaves nothing
 half-written, and an existing folder is replaced only with ``force``.
 """
 
@@ -20,9 +20,10 @@ from pathlib import Path
 import torch
 
 from sst_core import motions as motion_library
+from sst_core.atomic import atomic_folder
 from sst_core.body import DEFAULT_TOPOLOGY, get_body
 from sst_core.corpus import CorpusConfig, all_identities, motion_entry
-from sst_core.io import atomic_folder, write_mesh
+from sst_core.io import write_mesh
 
 DEMO = {"source": "train_03", "target": "val_heavy", "motion": "star_jump", "frames": 60}
 

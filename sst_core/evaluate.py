@@ -22,23 +22,24 @@ import io
 import json
 import os
 import platform
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from sst_core.atomic import atomic_path, atomic_write_bytes, check_target
 from sst_core.baselines import CopyInput
 from sst_core.checkpoint import load_checkpoint, read_checkpoint
 from sst_core.corpus import SPLITS, Corpus, Triplets
 from sst_core.errors import InputError
-from sst_core.io import atomic_path, atomic_write_bytes
-from sst_core.metrics import hausdorff_batch, pmd, rmse
+from sst_core.metrics import hausdorff_batch, masked_rmse, pmd, rmse, rmse_centred
 from sst_core.model import count_parameters
 from sst_core.transfer import predict
 
 COPY_FLOOR = "copy_input"
+ARAP = "arap"
+DETAIL_MM = 5.0  # garment offsets above this count as detail
 REPORT_FILES = ("report.md", "report.csv", "report.json", "report.png")
 RATIO_SPLIT = "val_unseen_identity"
 PAPER_RATIOS = {"rmse": 0.71, "hausdorff": 0.66}  # proposed / NPT on unseen data, Table 1
@@ -51,16 +52,21 @@ class Report:
     Attributes
     ----------
     methods : dict
-        ``{method: {split: {"rmse_m", "hausdorff_m", "pmd_m2", "n_triplets"}}}``.
+        ``{method: {split: {"rmse_m", "rmse_centred_m", "hausdorff_m", "rmse_m_std",
+        "pmd_m2", "n_triplets", "n_seeds"}}}``; the ``detail`` split also has
+        ``detail_rmse_m`` and ``per_identity``.
     ms_per_frame : dict
         ``{method: milliseconds of inference per frame}``.
     meta : dict
-        Corpus digest, checkpoints (path, sha256, step, ...), date, machine.
+        Corpus digest, checkpoints (path, sha256, step, ... per seed), date, machine.
+    budget : dict or None
+        ``{"steps", "batch", "vertices", "seeds"}`` the trained methods share.
     """
 
     methods: dict
     ms_per_frame: dict
     meta: dict
+    budget: dict | None = None
 
     def ratios(self, reference: str = "npt", split: str = RATIO_SPLIT) -> dict:
         """``{method: {"rmse", "hausdorff"}}``: each method's means over ``reference``'s."""
@@ -80,6 +86,7 @@ class Report:
         """JSON-ready form (the structure of ``report.json``)."""
         return {
             "methods": self.methods,
+            "budget": self.budget,
             "ms_per_frame": self.ms_per_frame,
             "ratios_vs_npt": {RATIO_SPLIT: self.ratios()},
             "meta": self.meta,
@@ -87,24 +94,27 @@ class Report:
 
 
 def parse_method(text: str) -> tuple:
-    """``"NAME=CHECKPOINT"`` -> ``(name, Path)``; anything else is an :class:`InputError`."""
-    name, sep, path = text.partition("=")
-    if not sep or not name.strip() or not path.strip():
-        raise InputError(None, f"--method {text!r}: expected NAME=CHECKPOINT")
-    return name.strip(), Path(path.strip())
+    """``"NAME=CKPT[,CKPT...]"`` -> ``(name, [Path, ...])`` (one checkpoint per seed).
+
+    Anything else is an :class:`InputError`.
+    """
+    name, sep, paths = text.partition("=")
+    parts = [p.strip() for p in paths.split(",")]
+    if not sep or not name.strip() or not all(parts):
+        raise InputError(None, f"--method {text!r}: expected NAME=CHECKPOINT[,CHECKPOINT...]")
+    return name.strip(), [Path(p) for p in parts]
 
 
 def check_targets(out, force: bool = False) -> list:
     """The report's paths in ``out``; any that exists is an :class:`InputError` without force."""
     paths = [Path(out) / name for name in REPORT_FILES]
     for path in paths:
-        if path.is_dir() or (path.exists() and not force):
-            raise InputError(path, "exists; pass --force to overwrite")
+        check_target(path, force)
     return paths
 
 
 def load_methods(corpus: Corpus, checkpoints: dict, copy_floor: bool, device) -> dict:
-    """Load every checkpoint; returns ``{name: model}``.
+    """Load every checkpoint; returns ``{name: [model per seed]}``.
 
     A checkpoint trained on another topology is accepted: every network here is per
     vertex and needs only identity and pose in correspondence, which the corpus's are.
@@ -119,21 +129,68 @@ def load_methods(corpus: Corpus, checkpoints: dict, copy_floor: bool, device) ->
     if not checkpoints and not copy_floor:
         raise InputError(None, "nothing to evaluate: give --method NAME=CHECKPOINT or --copy-floor")
     models = {}
-    for name, path in checkpoints.items():
-        models[name] = load_checkpoint(path, device=device)
+    for name, paths in checkpoints.items():
+        paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
+        models[name] = [load_checkpoint(p, device=device) for p in paths]
     if copy_floor:
-        models[COPY_FLOOR] = CopyInput().to(device)
+        models[COPY_FLOOR] = [CopyInput().to(device)]
     return models
 
 
 def split_metrics(pred: torch.Tensor, gt: torch.Tensor) -> dict:
-    """Means over triplets of ``pred, gt (K, V, 3)``: RMSE, Hausdorff (m), PMD (m²)."""
+    """Means over triplets of ``pred, gt (K, V, 3)``.
+
+    RMSE, RMSE with each mesh centred on its own centroid (shape without placement),
+    Hausdorff (metres) and PMD (square metres).
+    """
     return {
         "rmse_m": float(np.mean(rmse(pred, gt))),
+        "rmse_centred_m": float(np.mean(rmse_centred(pred, gt))),
         "hausdorff_m": float(np.mean(hausdorff_batch(pred, gt))),
         "pmd_m2": float(np.mean([pmd(p, g) for p, g in zip(pred, gt)])),
         "n_triplets": int(pred.shape[0]),
     }
+
+
+def detail_metrics(pred, triplets: Triplets, corpus: Corpus) -> dict:
+    """``detail_rmse_m``: RMSE over vertices whose garment offset exceeds :data:`DETAIL_MM`.
+
+    Returns the split's mean and, per target identity, its whole-body and detail RMSE.
+    """
+    mask = corpus.garment_offsets(triplets.target) > DETAIL_MM / 1000.0  # (K, V)
+    detail = masked_rmse(pred, triplets.gt, mask)  # (K,)
+    whole = rmse(pred, triplets.gt)  # (K,)
+    per_identity = {}
+    for index in sorted(set(int(i) for i in triplets.target)):
+        rows = triplets.target == index
+        per_identity[corpus.identities[index].name] = {
+            "rmse_m": float(np.mean(whole[rows])),
+            "detail_rmse_m": float(np.nanmean(detail[rows])),
+            "n_triplets": int(rows.sum()),
+        }
+    return {"detail_rmse_m": float(np.nanmean(detail)), "per_identity": per_identity}
+
+
+def mean_over_seeds(runs: list) -> dict:
+    """One split's metrics per seed -> their mean, with ``rmse_m_std`` across seeds.
+
+    ``rmse_m_std`` is ``None`` for a single seed; nested records (``per_identity``) are
+    averaged the same way.
+    """
+    first = runs[0]
+    out = {}
+    for key, value in first.items():
+        if isinstance(value, dict):
+            out[key] = mean_over_seeds([r[key] for r in runs])
+        elif key == "n_triplets" or isinstance(value, int):
+            out[key] = value
+        else:
+            out[key] = float(np.mean([r[key] for r in runs]))
+    if "rmse_m" in first:
+        values = [r["rmse_m"] for r in runs]
+        out["rmse_m_std"] = float(np.std(values, ddof=1)) if len(values) > 1 else None
+        out["n_seeds"] = len(runs)
+    return out
 
 
 def _checkpoint_meta(model, corpus: Corpus) -> dict:
@@ -162,6 +219,8 @@ def evaluate(
     batch_size: int = 4,
     device: str | torch.device = "cpu",
     progress: bool = True,
+    arap: bool = False,
+    budget: dict | None = None,
 ) -> Report:
     """Evaluate methods on a corpus's stored evaluation triplets.
 
@@ -170,7 +229,9 @@ def evaluate(
     corpus : path-like
         A corpus folder (:func:`sst_core.corpus.build_corpus`).
     checkpoints : dict
-        ``{method name: checkpoint path}``, e.g. ``{"proposed_with_d": "runs/d/last.pt"}``.
+        ``{method name: checkpoint path, or a list of them (one per seed)}``, e.g.
+        ``{"proposed_with_d": ["runs/d_s0/last.pt", "runs/d_s1/last.pt"]}``; a method of
+        several seeds is reported as their mean with ``rmse_m_std`` across them.
     copy_floor : bool
         Add the copy-the-posed-input floor as method ``copy_input``.
     splits : sequence of str
@@ -181,6 +242,11 @@ def evaluate(
         Where the models run.
     progress : bool
         Show a progress bar.
+    arap : bool
+        Add the training-free as-rigid-as-possible fit (:mod:`sst_core.arap`) as ``arap``.
+    budget : dict, optional
+        The training budget the checkpoints share (:class:`sst_core.schedule.Budget`),
+        recorded in the report.
 
     Returns
     -------
@@ -190,18 +256,29 @@ def evaluate(
         raise ValueError(f"batch_size must be positive, got {batch_size}")
     corpus = Corpus(corpus)
     device = torch.device(device)
-    models = load_methods(corpus, {k: Path(v) for k, v in checkpoints.items()}, copy_floor, device)
+    models = load_methods(corpus, checkpoints, copy_floor, device)
+    if arap:
+        from sst_core.arap import ArapMethod
+
+        models[ARAP] = [ArapMethod(corpus.faces)]
     data = {split: corpus.eval_triplets(split) for split in splits}
     methods, ms_per_frame = {}, {}
-    bar = tqdm(total=len(models) * len(splits), desc="sst-eval", disable=not progress)
-    for name, model in models.items():
-        methods[name], seconds, frames = {}, 0.0, 0
-        for split, triplets in data.items():
-            bar.set_postfix_str(f"{name}/{split}")
-            pred, spent = predict(model, triplets, batch_size, device, corpus.faces)
-            methods[name][split] = split_metrics(pred, triplets.gt)
-            seconds, frames = seconds + spent, frames + pred.shape[0]
-            bar.update(1)
+    runs = sum(len(v) for v in models.values())
+    bar = tqdm(total=runs * len(splits), desc="sst-eval", disable=not progress)
+    for name, seeds in models.items():
+        per_seed, seconds, frames = [], 0.0, 0
+        for model in seeds:
+            by_split = {}
+            for split, triplets in data.items():
+                bar.set_postfix_str(f"{name}/{split}")
+                pred, spent = predict(model, triplets, batch_size, device, corpus.faces)
+                by_split[split] = split_metrics(pred, triplets.gt)
+                if split == "detail":
+                    by_split[split].update(detail_metrics(pred, triplets, corpus))
+                seconds, frames = seconds + spent, frames + pred.shape[0]
+                bar.update(1)
+            per_seed.append(by_split)
+        methods[name] = {s: mean_over_seeds([r[s] for r in per_seed]) for s in data}
         ms_per_frame[name] = 1000.0 * seconds / max(frames, 1)
     bar.close()
     meta = {
@@ -214,7 +291,9 @@ def evaluate(
             "n_vertices": corpus.n_vertices,
         },
         "checkpoints": {
-            name: _checkpoint_meta(m, corpus) for name, m in models.items() if name != COPY_FLOOR
+            name: [_checkpoint_meta(m, corpus) for m in seeds]
+            for name, seeds in models.items()
+            if name not in (COPY_FLOOR, ARAP)
         },
         "timing": {
             "device": str(device),
@@ -225,7 +304,7 @@ def evaluate(
             "torch": torch.__version__,
         },
     }
-    return Report(methods=methods, ms_per_frame=ms_per_frame, meta=meta)
+    return Report(methods=methods, ms_per_frame=ms_per_frame, meta=meta, budget=budget)
 
 
 # -- rendering ------------------------------------------------------------------------------
@@ -235,26 +314,54 @@ def _splits_of(report: Report) -> list:
     return list(next(iter(report.methods.values()))) if report.methods else []
 
 
+def _mm(m: dict, key: str) -> str:
+    value = f"{1000 * m[key]:.1f}"
+    if key == "rmse_m" and m.get("rmse_m_std") is not None:
+        value += f" ± {1000 * m['rmse_m_std']:.1f}"
+    return value
+
+
 def render_markdown(report: Report) -> str:
-    """``report.md``: the Table-1-style table (metres), ratios to NPT, provenance."""
+    """``report.md``: RMSE (± std over seeds), centred RMSE and Hausdorff per split, in mm."""
     splits = _splits_of(report)
-    head = ["method"] + [f"{s} {m}" for s in splits for m in ("HDFF", "RMSE")] + ["ms/frame"]
+    timing = report.meta["timing"]
     lines = [
         "# Shape style transfer: Table 1 on the anny corpus",
         "",
         f"Corpus `{report.meta['corpus']['digest']}` ({report.meta['corpus']['topology']}, "
         f"{report.meta['corpus']['n_vertices']:,} vertices), evaluated {report.meta['date']}. "
-        "Means over each split's stored evaluation triplets at full resolution; Hausdorff "
-        "(HDFF) and RMSE in metres. Inference time measured in the same run on "
-        f"`{report.meta['timing']['device']}` (batch {report.meta['timing']['batch_size']}, "
-        f"{report.meta['timing']['torch_threads']} threads).",
-        "",
-        "| " + " | ".join(head) + " |",
-        "|" + "---|" * len(head),
+        "Means over each split's stored evaluation triplets at full resolution, in "
+        "millimetres: RMSE (± standard deviation across seeds where there are several), "
+        "centred RMSE (output and ground truth each on its own centroid: shape without "
+        "placement) and Hausdorff. Inference time measured in the same run on "
+        f"`{timing['device']}` (batch {timing['batch_size']}, {timing['torch_threads']} "
+        "threads).",
     ]
-    for name, by_split in report.methods.items():
-        cells = [f"{by_split[s][k]:.4f}" for s in splits for k in ("hausdorff_m", "rmse_m")]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {report.ms_per_frame[name]:.1f} |")
+    if report.budget:
+        b = report.budget
+        lines += ["", f"Budget of every trained method: {b['steps']:,} steps of {b['batch']} "
+                      f"triplets, {b['vertices']} vertices per triplet, seeds {b['seeds']}."]
+    for split in splits:
+        lines += ["", f"## {split}", "", "| method | RMSE | centred RMSE | Hausdorff | seeds |",
+                  "|---|---|---|---|---|"]  # fmt: skip
+        for name, by_split in report.methods.items():
+            m = by_split[split]
+            lines.append(f"| {name} | {_mm(m, 'rmse_m')} | {_mm(m, 'rmse_centred_m')} | "
+                         f"{_mm(m, 'hausdorff_m')} | {m.get('n_seeds', 1)} |")  # fmt: skip
+    if "detail" in splits:
+        lines += ["", "## detail: error on the garments", "",
+                  f"`detail_rmse_m` is the RMSE over vertices whose garment offset exceeds "
+                  f"{DETAIL_MM:g} mm.", "", "| method | identity | RMSE | detail RMSE |",
+                  "|---|---|---|---|"]  # fmt: skip
+        for name, by_split in report.methods.items():
+            detail = by_split["detail"]
+            lines.append(f"| {name} | all | {_mm(detail, 'rmse_m')} | "
+                         f"{_mm(detail, 'detail_rmse_m')} |")  # fmt: skip
+            for ident, m in detail["per_identity"].items():
+                lines.append(f"| {name} | {ident} | {_mm(m, 'rmse_m')} | "
+                             f"{_mm(m, 'detail_rmse_m')} |")  # fmt: skip
+    lines += ["", "## Inference time", "", "| method | ms/frame |", "|---|---|"]
+    lines += [f"| {n} | {t:.1f} |" for n, t in report.ms_per_frame.items()]
     ratios = report.ratios()
     if ratios:
         lines += [
@@ -272,20 +379,22 @@ def render_markdown(report: Report) -> str:
     if checkpoints:
         lines += ["", "## Checkpoints", "", "| method | kind | step | parameters | sha256 |"]
         lines.append("|---|---|---|---|---|")
-        for name, c in checkpoints.items():
-            note = "" if c["same_corpus"] else " (trained on another corpus)"
-            lines.append(
-                f"| {name} | {c['method']}{note} | {c['step']} | {c['parameters']:,} "
-                f"| `{c['sha256'][:16]}` |"
-            )
+        for name, seeds in checkpoints.items():
+            for c in seeds:
+                note = "" if c["same_corpus"] else " (trained on another corpus)"
+                lines.append(
+                    f"| {name} | {c['method']}{note} | {c['step']} | {c['parameters']:,} "
+                    f"| `{c['sha256'][:16]}` |"
+                )
     return "\n".join(lines) + "\n"
 
 
 def render_csv(report: Report) -> str:
     """``report.csv``: one row per method and split."""
     buffer = io.StringIO()
-    fields = ["method", "split", "rmse_m", "hausdorff_m", "pmd_m2", "n_triplets", "ms_per_frame"]
-    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    fields = ["method", "split", "rmse_m", "rmse_m_std", "rmse_centred_m", "hausdorff_m",
+              "pmd_m2", "detail_rmse_m", "n_triplets", "n_seeds", "ms_per_frame"]  # fmt: skip
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n", extrasaction="ignore")
     writer.writeheader()
     for name, by_split in report.methods.items():
         for split, m in by_split.items():

@@ -7,19 +7,16 @@ is one line naming the file. Our convention (as the body model's): metres, Z up,
 facing -Y.
 """
 
-import contextlib
 import dataclasses
 import io
 import os
 import pathlib
 import re
-import secrets
-import shutil
-import tempfile
 
 import numpy as np
 import trimesh
 
+from sst_core.atomic import atomic_write_bytes
 from sst_core.errors import InputError
 
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".stl", ".glb", ".gltf")
@@ -73,61 +70,6 @@ def natural_key(name) -> tuple:
     parts = re.split(r"([0-9]+)", text)  # odd positions are the digit runs
     key = tuple((0, int(p), "") if i % 2 else (1, 0, p.lower()) for i, p in enumerate(parts) if p)
     return key + ((2, 0, text),)
-
-
-# -- atomic writing -------------------------------------------------------------------------
-
-
-def _check_target(path: pathlib.Path, force: bool) -> None:
-    if path.is_dir():
-        raise InputError(path, "is a folder; expected a file name")
-    if path.exists() and not force:
-        raise InputError(path, "exists; pass --force to overwrite")
-
-
-@contextlib.contextmanager
-def atomic_path(path, *, force: bool = False):
-    """Write a file under a temporary name in the same folder, then rename it into place.
-
-    Readers never see a half-written file, and if the writer fails the old file (if any) is
-    left as it was and the temporary file is removed. The temporary name keeps the target's
-    suffix, so writers that pick a format by suffix (``np.savez``, ``imageio``) still work.
-    Missing parent folders are created.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The file to write.
-    force : bool
-        Overwrite ``path`` if it exists; without it an existing file is an :class:`InputError`.
-
-    Yields
-    ------
-    pathlib.Path
-        The temporary path to write to; it must exist when the ``with`` block ends.
-
-    Examples
-    --------
-    >>> with atomic_path(tmp / "corpus.npz") as part:  # doctest: +SKIP
-    ...     np.savez(part, vertices=vertices)
-    """
-    path = pathlib.Path(path)
-    _check_target(path, force)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    part = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.tmp{path.suffix}")
-    try:
-        yield part
-        os.replace(part, path)
-    finally:
-        part.unlink(missing_ok=True)
-
-
-def atomic_write_bytes(path, data: bytes, *, force: bool = False) -> pathlib.Path:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`); returns the path."""
-    path = pathlib.Path(path)
-    with atomic_path(path, force=force) as part:
-        part.write_bytes(data)
-    return path
 
 
 # -- reading ----------------------------------------------------------------------------------
@@ -236,7 +178,7 @@ def y_up_to_z_up(vertices: np.ndarray) -> np.ndarray:
 
 
 def z_up_to_y_up(vertices: np.ndarray) -> np.ndarray:
-    """The inverse of :func:`y_up_to_z_up`: ``(x, y, z) -> (x, z, -y)``, back to the file's frame."""
+    """Back to a Y-up file's frame: ``(x, y, z) -> (x, z, -y)``, inverse of :func:`y_up_to_z_up`."""
     return np.stack([vertices[..., 0], vertices[..., 2], -vertices[..., 1]], axis=-1)  # (..., 3)
 
 
@@ -378,12 +320,12 @@ def read_sequence(
     """
     folder = pathlib.Path(folder)
     paths = sequence_files(folder, max_frames)
-    frames = [v for _, v, _ in _checked_frames(paths, expect_vertices, expected_by)]
-    vertices = np.stack(frames)  # (T, V, 3)
+    checked = list(_checked_frames(paths, expect_vertices, expected_by))
+    vertices = np.stack([v for _, v, _ in checked])  # (T, V, 3)
     if y_up:
         vertices = y_up_to_z_up(vertices)
     _check_body(folder, vertices, y_up)
-    return Sequence(vertices=vertices, faces=_load(paths[0])[1], paths=paths)
+    return Sequence(vertices=vertices, faces=checked[0][2], paths=paths)
 
 
 def sequence_files(folder, max_frames: int | None = None) -> list:
@@ -433,42 +375,6 @@ def iter_sequence(
             vertices = y_up_to_z_up(vertices)
         _check_body(path, vertices[None], y_up)
         yield path, vertices
-
-
-@contextlib.contextmanager
-def atomic_folder(path, *, force: bool = False):
-    """Fill a folder under a temporary name, then rename it into place.
-
-    An existing non-empty ``path`` is an :class:`InputError` unless ``force``; with it,
-    the old folder is replaced only once the new one is complete. If the block fails,
-    nothing of it is left and ``path`` is as it was.
-
-    Yields
-    ------
-    pathlib.Path
-        The temporary folder to write into.
-    """
-    path = pathlib.Path(path)
-    if path.exists() and not path.is_dir():
-        raise InputError(path, "exists and is not a folder")
-    if path.is_dir() and any(path.iterdir()) and not force:
-        raise InputError(path, "exists and is not empty; pass --force to replace it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    staging = pathlib.Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-    try:
-        yield staging
-        old = None
-        if path.exists():
-            old = path.with_name(f".{path.name}.old.{secrets.token_hex(4)}")
-            os.replace(path, old)
-        os.replace(staging, path)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-
-
-# -- writing ----------------------------------------------------------------------------------
 
 
 def _as_numpy(x) -> np.ndarray:

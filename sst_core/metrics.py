@@ -94,6 +94,53 @@ def rmse(pred, target):
     return float(out) if pred.ndim == 2 else out
 
 
+def rmse_centred(pred, target):
+    """RMSE with each mesh centred on its own vertex centroid: shape error without placement.
+
+    NPT's PMD centres on the bounding box; the centroid is the least-squares choice, so
+    ``rmse_centred <= rmse`` always.
+
+    Parameters
+    ----------
+    pred, target : array-like
+        ``(V, 3)`` or ``(B, V, 3)``.
+
+    Returns
+    -------
+    float or numpy.ndarray
+        Metres; ``(B,)`` for batched input.
+    """
+    p, t = _check_pair(pred, target, (2, 3))
+    p = p - p.mean(axis=-2, keepdims=True)
+    t = t - t.mean(axis=-2, keepdims=True)
+    return rmse(p, t)
+
+
+def masked_rmse(pred, target, mask):
+    """RMSE over the vertices where ``mask`` is true (NaN where none is).
+
+    Parameters
+    ----------
+    pred, target : array-like
+        ``(B, V, 3)``.
+    mask : array-like
+        ``(B, V)`` bool.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(B,)`` metres.
+    """
+    p, t = _check_pair(pred, target, (3,))
+    m = np.asarray(mask, dtype=bool)
+    if m.shape != p.shape[:2]:
+        raise ValueError(f"mask must have shape {p.shape[:2]}, got {m.shape}")
+    sq = ((p - t) ** 2).sum(axis=-1)  # (B, V)
+    count = m.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(np.where(m, sq, 0.0).sum(axis=1) / count)  # (B,)
+
+
 def _directed_max(a: np.ndarray, b: np.ndarray) -> float:
     """``max_{x in a} min_{y in b} |x - y|``."""
     dist, _ = cKDTree(b).query(a, k=1)

@@ -220,19 +220,3 @@ class Discriminator(nn.Module):
 def count_parameters(module: nn.Module) -> int:
     """Number of trainable parameters."""
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
-
-
-GENERATORS = {"sst": Generator}
-
-
-def build_generator(method: str, config: ModelConfig) -> nn.Module:
-    """A generator by method name (``sst``; baselines register themselves here too)."""
-    if method not in GENERATORS:
-        try:
-            import sst_core.baselines  # noqa: F401  (registers the baselines)
-        except ModuleNotFoundError as e:  # no baselines installed: only "sst" is known
-            if e.name != "sst_core.baselines":
-                raise
-    if method not in GENERATORS:
-        raise KeyError(f"unknown method {method!r}; valid: {', '.join(GENERATORS)}")
-    return GENERATORS[method](config)

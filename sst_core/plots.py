@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from sst_core.io import atomic_path
+from sst_core.atomic import atomic_path
 
 
 def read_log(log_path) -> list:

@@ -29,14 +29,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import signal
 import sys
 from pathlib import Path
 
-from sst_core.corpus import Corpus, CorpusConfig, build_corpus
+from sst_core.atomic import atomic_write_bytes
+from sst_core.checkpoint import read_checkpoint
+from sst_core.corpus import Corpus, build_corpus
+from sst_core.errors import InputError
 from sst_core.train import TrainConfig, Trainer
 
 COARSE_TOPOLOGY = "notoes_collapse10pc"
 SECOND_SEED = ("proposed_with_d", "proposed_without_d")
+BUDGET_FILE = "budget.json"
 NPT_CANDIDATES = ("npt", "npt_maxpool")
 
 
@@ -116,16 +122,10 @@ def run_config(method: str, seed: int, corpus: str, out: Path, budget: Budget) -
 
 def _finished(config: TrainConfig) -> bool:
     path = Path(config.out) / "last.pt"
-    if not path.exists():
-        return False
-    from sst_core.checkpoint import read_checkpoint
-
-    return int(read_checkpoint(path)["step"]) >= config.steps
+    return path.exists() and int(read_checkpoint(path)["step"]) >= config.steps
 
 
 def _val_rmse(config: TrainConfig) -> float:
-    from sst_core.checkpoint import read_checkpoint
-
     return read_checkpoint(Path(config.out) / "last.pt")["metrics"]["val_unseen_identity"]["rmse_m"]
 
 
@@ -156,6 +156,9 @@ def run_schedule(corpus: str, out, budget: Budget = Budget(), progress: bool = T
     from the first round's validation.
     """
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(budget.to_dict(), indent=1) + "\n"
+    atomic_write_bytes(out / BUDGET_FILE, text.encode(), force=True)
     ensure_coarse_corpus(corpus, out)
     done = {}
     plan = [(m, budget.seeds[0]) for m in first_round()]
@@ -170,10 +173,38 @@ def run_schedule(corpus: str, out, budget: Budget = Budget(), progress: bool = T
         index += 1
         if index == len(plan) and len(plan) == len(first_round()):
             first = budget.seeds[0]
-            scores = {m: _val_rmse(run_config(m, first, corpus, out, budget)) for m in NPT_CANDIDATES}
+            scores = {
+                m: _val_rmse(run_config(m, first, corpus, out, budget)) for m in NPT_CANDIDATES
+            }
             better = min(scores, key=scores.get)
             plan += [(m, s) for s in budget.seeds[1:] for m in (*SECOND_SEED, better)]
     return done
+
+
+def finished_runs(out) -> tuple:
+    """``(budget dict, {method: [last.pt of each finished seed]})`` of a schedule folder.
+
+    Raises
+    ------
+    InputError
+        When the folder holds no schedule or no finished run.
+    """
+    out = Path(out)
+    if not (out / BUDGET_FILE).is_file():
+        raise InputError(out, f"no {BUDGET_FILE}: not a schedule (python -m sst_core.schedule)")
+    budget = json.loads((out / BUDGET_FILE).read_text())
+    runs = {}
+    for path in sorted(out.glob("*_s[0-9]*/last.pt")):
+        method, _, seed = path.parent.name.rpartition("_s")
+        if seed.isdigit() and int(read_checkpoint(path)["step"]) >= budget["steps"]:
+            runs.setdefault(method, []).append(path)
+    if not runs:
+        raise InputError(out, "no finished run yet")
+    return budget, runs
+
+
+def _stop(signum, frame):
+    raise KeyboardInterrupt
 
 
 def main(argv=None) -> int:
@@ -186,6 +217,7 @@ def main(argv=None) -> int:
     p.add_argument("--vertices", type=int, default=Budget.max_vertices,
                    help="vertex subset per triplet (default: 256)")  # fmt: skip
     args = p.parse_args(argv)
+    signal.signal(signal.SIGTERM, _stop)  # a kill saves the running run like Ctrl-C does
     budget = Budget(steps=args.steps, batch=args.batch, max_vertices=args.vertices)
     for name, path in run_schedule(args.corpus, args.out, budget).items():
         print(f"{name}\t{path}")

@@ -12,10 +12,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from sst_core.atomic import atomic_folder
 from sst_core.checkpoint import load_checkpoint
 from sst_core.io import (
     WRITE_SUFFIXES,
-    atomic_folder,
     iter_sequence,
     read_mesh,
     sequence_files,

@@ -26,6 +26,7 @@ from tqdm import tqdm
 from sst_core.checkpoint import read_checkpoint, save_checkpoint
 from sst_core.corpus import SPLITS, Corpus, Triplets
 from sst_core.frames import canonical_inputs, identity_frame, pose_frame
+from sst_core.generators import build_generator
 from sst_core.geometry import mesh_edges
 from sst_core.losses import (
     LossWeights,
@@ -36,7 +37,7 @@ from sst_core.losses import (
     reconstruction_loss,
 )
 from sst_core.metrics import hausdorff_batch, rmse
-from sst_core.model import PRESETS, Discriminator, build_generator
+from sst_core.model import PRESETS, Discriminator
 from sst_core.plots import plot_curves
 from sst_core.transfer import predict
 
@@ -54,7 +55,8 @@ class TrainConfig:
     preset : str
         Model widths, a key of :data:`sst_core.model.PRESETS`.
     method : str
-        ``sst`` (the paper's network) or a baseline of :mod:`sst_core.baselines`.
+        ``sst`` (the paper's network) or another key of
+        :data:`sst_core.generators.GENERATORS`.
     steps, batch : int
         Optimisation steps and triplets per step (per process).
     max_vertices : int
@@ -98,6 +100,20 @@ class TrainConfig:
     init : str
         Checkpoint to start the generator from (its weights only; a 3-channel model
         starts a normals model with zero weights on the normal channels), or empty.
+    seed : int
+        Seeds the weights, the triplets drawn and the vertex subsets.
+    val_every, val_triplets : int
+        Steps between validations; stored triplets per split each validation uses.
+    log_every : int
+        Steps between lines of ``log.jsonl``.
+    device : str
+        ``cpu`` or ``cuda``.
+    amp : bool
+        bf16 autocast on CUDA.
+    threads : int
+        Torch CPU threads (0: torch's default).
+    weights : LossWeights
+        The paper's loss weights (``--w-*`` on the command line).
     """
 
     corpus: str = "corpus"

@@ -109,6 +109,10 @@ def run_model(model, pose: torch.Tensor, identity: torch.Tensor, faces=None) -> 
 def predict(model, triplets, batch_size: int, device, faces=None) -> tuple:
     """Run a model on triplets (:class:`sst_core.corpus.Triplets`) in batches.
 
+    ``model`` is a network (run through :func:`run_model`) or any other method given as
+    a callable ``method(pose (B, V, 3), identity (B, V, 3)) -> (B, V, 3)`` on world
+    coordinates, such as :class:`sst_core.arap.ArapMethod`.
+
     Returns
     -------
     tuple
@@ -119,7 +123,10 @@ def predict(model, triplets, batch_size: int, device, faces=None) -> tuple:
         pose = triplets.pose[i : i + batch_size].to(device)
         identity = triplets.identity[i : i + batch_size].to(device)
         start = time.perf_counter()
-        out = run_model(model, pose, identity, faces)
+        if isinstance(model, torch.nn.Module):
+            out = run_model(model, pose, identity, faces)
+        else:
+            out = torch.as_tensor(model(pose, identity))
         if out.device.type == "cuda":
             torch.cuda.synchronize(out.device)
         seconds += time.perf_counter() - start

@@ -78,7 +78,7 @@ def render_identity_sheet(path, identities, topology: str = "notoes") -> np.ndar
     body = get_body(topology)
     rows = []
     for identity in identities:
-        verts = body.rest_vertices([identity])[0].numpy()  # (V, 3)
+        verts = body.neutral_vertices([identity])[0].numpy()  # (V, 3)
         views = np.stack([turned(verts, angle) for angle in VIEWS.values()])  # (3, V, 3)
         rows.append((label(identity), views))
     return render_rows(rows, body.faces, path, cell=CELL)

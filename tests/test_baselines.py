@@ -13,11 +13,10 @@ from sst_core.baselines import (
     npt_widths,
 )
 from sst_core.checkpoint import load_checkpoint, read_checkpoint
+from sst_core.generators import GENERATORS, build_generator
 from sst_core.model import (
-    GENERATORS,
     PRESETS,
     AdaptiveResBlock,
-    build_generator,
     count_parameters,
 )
 from sst_core.train import TrainConfig, Trainer
@@ -42,8 +41,7 @@ def _model(method, preset="tiny", seed=0, dtype=torch.float32):
 
 
 def test_registered_by_name():
-    build_generator("npt", PRESETS["tiny"])  # imports and registers the baselines
-    assert {*NPTS, "copy_input"} <= set(GENERATORS)
+    assert {"sst", "sst_absolute", *NPTS, "copy_input"} == set(GENERATORS)
     assert isinstance(build_generator("npt", PRESETS["tiny"]), NeuralPoseTransfer)
     assert isinstance(build_generator("npt_maxpool", PRESETS["tiny"]), NeuralPoseTransferMaxPool)
     assert isinstance(build_generator("copy_input", PRESETS["tiny"]), CopyInput)

@@ -29,7 +29,7 @@ def random_pose(body, batch, seed, scale=0.3):
 
 def test_shapes_dtypes_and_floor(body):
     ids = [Identity("a", {}), Identity("b", {"weight": 0.9, "height": 0.2})]
-    verts = body.rest_vertices(ids)
+    verts = body.neutral_vertices(ids)
     assert verts.shape == (2, 615, 3) and verts.dtype == torch.float32
     assert body.faces.shape == (1226, 3) and body.faces.dtype == np.int64
     np.testing.assert_allclose(verts[..., 2].amin(dim=1).numpy(), 0.0, atol=1e-6)
@@ -80,7 +80,7 @@ def test_garment_offsets_are_local(body, kind):
     """Each garment moves part of the body, by about its amount (smoothness: test_garments)."""
     plain = Identity("p", {})
     dressed = Identity("d", {}, garments=(Garment(kind, 0.05),))
-    diff = (body.rest_vertices([dressed]) - body.rest_vertices([plain]))[0].norm(dim=-1)
+    diff = (body.neutral_vertices([dressed]) - body.neutral_vertices([plain]))[0].norm(dim=-1)
     # the skirt also draws the inner thighs together, by up to 7 cm
     assert 0.02 < float(diff.max()) <= 0.05 + (0.07 if kind == "skirt" else 1e-6)
     assert float((diff > 1e-3).float().mean()) < 0.6  # a garment covers part of the body
@@ -95,7 +95,7 @@ def test_garment_offsets_follow_the_skinning(body):
     rot = torch.zeros(1, body.n_bones, 3)
     rot[0, 0] = torch.tensor([0.0, 0.0, torch.pi / 2])  # root: a quarter turn about z
     trans = torch.zeros(1, 3)
-    offset_rest = body.rest_vertices([dressed]) - body.rest_vertices([plain])
+    offset_rest = body.neutral_vertices([dressed]) - body.neutral_vertices([plain])
     offset_posed = body.pose(body.rest_shape([dressed]), rot, trans) - body.pose(
         body.rest_shape([plain]), rot, trans
     )
@@ -106,7 +106,7 @@ def test_garment_offsets_follow_the_skinning(body):
 
 
 def test_vertex_normals_point_outward(body):
-    verts = body.rest_vertices([Identity("a", {})])
+    verts = body.neutral_vertices([Identity("a", {})])
     normals = vertex_normals(verts, body.faces_t)[0]
     centre = verts[0].mean(0)
     torso = (verts[0, :, 2] > 0.9) & (verts[0, :, 2] < 1.3) & (verts[0, :, 0].abs() < 0.12)

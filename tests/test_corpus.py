@@ -72,7 +72,7 @@ def test_ground_truth_equals_the_body_model(tiny_corpus):
         )[0]
         torch.testing.assert_close(batch.pose[k], posed, atol=1e-5, rtol=0)
         torch.testing.assert_close(
-            batch.identity[k], body.rest_vertices([target])[0], atol=1e-5, rtol=0
+            batch.identity[k], body.neutral_vertices([target])[0], atol=1e-5, rtol=0
         )
 
 
@@ -112,7 +112,9 @@ def test_new_validation_splits(tiny_corpus):
     assert all(split_of[m] == "heldout" for m in posed.identity_motion)
     assert all(split_of[m] == "train" for m in posed.motion)
     # the identity mesh is the target in the held-out frame, exactly
-    again = corpus.pose_frames(posed.target[:2], posed.identity_motion[:2], posed.identity_frame[:2])
+    again = corpus.pose_frames(
+        posed.target[:2], posed.identity_motion[:2], posed.identity_frame[:2]
+    )
     torch.testing.assert_close(posed.identity[:2], again)
 
 
@@ -180,7 +182,7 @@ def test_validation_identities_span_the_extremes():
     for word in ("heavy", "thin", "muscular", "short", "tall", "female", "male", "older", "teen"):
         assert f"val_{word}" in names
     body = get_body("notoes_collapse5pc")
-    heights = body.rest_vertices(list(VALIDATION_IDENTITIES))[..., 2].amax(dim=1)
+    heights = body.neutral_vertices(list(VALIDATION_IDENTITIES))[..., 2].amax(dim=1)
     assert 1.2 < float(heights.min()) and float(heights.max()) < 2.2  # human, not babies or giants
 
 

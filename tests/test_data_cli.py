@@ -23,7 +23,7 @@ def test_list_json(capsys):
 
 def test_export_layout(tmp_path):
     out = tmp_path / "ex"
-    args = ["export", "--identity", "train_00", "--motion", "walk", "--target", "val_tall",
+    args = ["export", "--source", "train_00", "--motion", "walk", "--target", "val_tall",
             "--out", str(out), "--frames", "5", *TOPO]  # fmt: skip
     assert main(args) == 0
     identity = read_mesh(out / "identity.ply")
@@ -45,11 +45,11 @@ def test_demo_writes_the_default_example(tmp_path):
 
 @pytest.mark.parametrize(
     "flag,value,word",
-    [("--identity", "nobody", "identity"), ("--motion", "moonwalk", "motion"),
+    [("--source", "nobody", "identity"), ("--motion", "moonwalk", "motion"),
      ("--target", "nobody", "identity")],
 )  # fmt: skip
 def test_unknown_names_exit_2_and_list_valid_ones(tmp_path, capsys, flag, value, word):
-    args = {"--identity": "train_00", "--motion": "walk", "--target": "val_tall"}
+    args = {"--source": "train_00", "--motion": "walk", "--target": "val_tall"}
     args[flag] = value
     argv = ["export", *[x for kv in args.items() for x in kv], "--out", str(tmp_path / "x"), *TOPO]
     assert main(argv) == 2
@@ -63,7 +63,7 @@ def test_existing_output_is_kept_without_force(tmp_path, capsys):
     out = tmp_path / "ex"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
-    argv = ["export", "--identity", "train_00", "--motion", "walk", "--target", "val_tall",
+    argv = ["export", "--source", "train_00", "--motion", "walk", "--target", "val_tall",
             "--out", str(out), "--frames", "2", *TOPO]  # fmt: skip
     assert main(argv) == 2
     err = capsys.readouterr().err
@@ -76,7 +76,7 @@ def test_existing_output_is_kept_without_force(tmp_path, capsys):
 
 def test_console_script_exit_status(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "sst_core.cli.data", "export", "--identity", "x", "--motion",
+        [sys.executable, "-m", "sst_core.cli.data", "export", "--source", "x", "--motion",
          "walk", "--target", "val_tall", "--out", str(tmp_path / "o")],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip

@@ -14,6 +14,7 @@ from sst_core.cli.eval import main
 from sst_core.corpus import SPLITS, Corpus
 from sst_core.errors import InputError
 from sst_core.evaluate import REPORT_FILES, evaluate, parse_method, write_report
+from sst_core.identities import DETAIL_IDENTITIES
 from sst_core.metrics import hausdorff_batch, pmd, rmse
 from sst_core.train import TrainConfig, Trainer
 
@@ -60,14 +61,18 @@ def test_writes_the_four_files_with_the_json_structure(report_dir, checkpoints, 
         assert list(by_split) == list(SPLITS)
         for m in by_split.values():
             assert m["rmse_m"] > 0 and m["hausdorff_m"] >= m["rmse_m"] and m["pmd_m2"] >= 0
-            assert m["n_triplets"] == 8
+            assert 0 < m["rmse_centred_m"] <= m["rmse_m"] + 1e-9  # the centroid is optimal
+            assert m["n_triplets"] == 8 and m["n_seeds"] == 1 and m["rmse_m_std"] is None
+        detail = by_split["detail"]
+        assert detail["detail_rmse_m"] > 0
+        assert set(detail["per_identity"]) <= {i.name for i in DETAIL_IDENTITIES}
     assert set(report["ms_per_frame"]) == set(report["methods"])
     assert all(v >= 0 for v in report["ms_per_frame"].values())
     meta = report["meta"]
     assert meta["corpus"]["digest"] == Corpus(tiny_corpus).manifest["digest"]
     assert meta["date"]
     for name, path in checkpoints.items():
-        c = meta["checkpoints"][name]
+        (c,) = meta["checkpoints"][name]
         assert c["step"] == 2 and len(c["sha256"]) == 64 and c["same_corpus"]
         assert c["method"] == read_checkpoint(path)["method"]
     ratio = report["ratios_vs_npt"]["val_unseen_identity"]["proposed_with_d"]["rmse"]
@@ -80,7 +85,8 @@ def test_writes_the_four_files_with_the_json_structure(report_dir, checkpoints, 
 
 def test_markdown_csv_and_png(report_dir):
     md = (report_dir / "report.md").read_text()
-    assert "| method | train HDFF | train RMSE |" in md
+    assert "## val_unseen_identity" in md and "| method | RMSE | centred RMSE |" in md
+    assert "detail RMSE" in md
     assert all(f"| {name} |" in md for name in ("proposed_with_d", "npt", "copy_input"))
     assert "Ratios to NPT on val_unseen_identity" in md
     rows = list(csv.DictReader((report_dir / "report.csv").open()))
@@ -164,12 +170,16 @@ def test_checkpoint_of_another_topology_is_evaluated(tiny_corpus, checkpoints, t
     args = ["--corpus", str(tiny_corpus), "--method", f"npt={other}", "--out", str(out)]
     assert main(args) == 0
     report = json.loads((out / "report.json").read_text())
-    assert report["meta"]["checkpoints"]["npt"]["n_vertices"] == 12272
+    assert report["meta"]["checkpoints"]["npt"][0]["n_vertices"] == 12272
 
 
 def test_parse_method():
-    name, path = parse_method("proposed_with_d=runs/d/last.pt")
-    assert name == "proposed_with_d" and path.name == "last.pt"
+    name, paths = parse_method("proposed_with_d=runs/d/last.pt")
+    assert name == "proposed_with_d" and [p.name for p in paths] == ["last.pt"]
+    name, paths = parse_method("npt=a/s0.pt, b/s1.pt")
+    assert [str(p) for p in paths] == ["a/s0.pt", "b/s1.pt"]
+    with pytest.raises(InputError):
+        parse_method("npt=a.pt,")
     with pytest.raises(InputError):
         parse_method("no-equals-sign")
 
@@ -198,3 +208,36 @@ def test_timing_is_per_frame(tiny_corpus, checkpoints):
     assert report.ms_per_frame["npt"] > report.ms_per_frame["copy_input"]
     assert report.meta["timing"]["batch_size"] == 8
     assert report.meta["timing"]["torch_threads"] == torch.get_num_threads()
+
+
+def test_seeds_are_averaged_with_their_spread(tiny_corpus, checkpoints):
+    both = [checkpoints["proposed_with_d"], checkpoints["npt"]]
+    report = evaluate(tiny_corpus, {"two": both}, copy_floor=False, progress=False,
+                      splits=("val_unseen_identity",))  # fmt: skip
+    alone = {
+        name: evaluate(tiny_corpus, {name: [path]}, copy_floor=False, progress=False,
+                       splits=("val_unseen_identity",)).methods[name]["val_unseen_identity"]
+        for name, path in checkpoints.items()
+    }  # fmt: skip
+    got = report.methods["two"]["val_unseen_identity"]
+    values = [alone["proposed_with_d"]["rmse_m"], alone["npt"]["rmse_m"]]
+    assert got["rmse_m"] == pytest.approx(np.mean(values))
+    assert got["rmse_m_std"] == pytest.approx(np.std(values, ddof=1))
+    assert got["n_seeds"] == 2
+
+
+def test_detail_rmse_is_the_rmse_over_garment_vertices(tiny_corpus):
+    from sst_core.metrics import masked_rmse
+
+    corpus = Corpus(tiny_corpus)
+    t = corpus.eval_triplets("detail")
+    pred = t.pose  # the copy floor
+    mask = corpus.garment_offsets(t.target) > 0.005
+    naive = []
+    for p, g, m in zip(pred.numpy(), t.gt.numpy(), mask.numpy()):
+        naive.append(np.sqrt(np.mean([np.sum((p[v] - g[v]) ** 2) for v in np.flatnonzero(m)])))
+    np.testing.assert_allclose(masked_rmse(pred, t.gt, mask), naive, rtol=1e-6)
+    report = evaluate(tiny_corpus, {}, copy_floor=True, progress=False, splits=("detail",))
+    assert report.methods["copy_input"]["detail"]["detail_rmse_m"] == pytest.approx(
+        float(np.mean(naive))
+    )

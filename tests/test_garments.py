@@ -25,11 +25,11 @@ def body():
 
 @pytest.fixture(scope="module")
 def plain(body):
-    return body.rest_vertices([Identity("p", {})])[0]  # (V, 3)
+    return body.neutral_vertices([Identity("p", {})])[0]  # (V, 3)
 
 
 def offset_of(body, plain, *garments):
-    return body.rest_vertices([Identity("d", {}, garments=garments)])[0] - plain  # (V, 3)
+    return body.neutral_vertices([Identity("d", {}, garments=garments)])[0] - plain  # (V, 3)
 
 
 def detail_garment(kind):
@@ -41,7 +41,7 @@ def detail_garment(kind):
 def fine():
     """The full-resolution body, whose edges are short enough to measure smoothness on."""
     body = get_body("notoes")
-    return body, body.rest_vertices([Identity("p", {})])[0]
+    return body, body.neutral_vertices([Identity("p", {})])[0]
 
 
 @pytest.mark.parametrize("kind", GARMENT_KINDS)

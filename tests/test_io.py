@@ -10,8 +10,6 @@ from sst_core.cli.common import run
 from sst_core.errors import InputError
 from sst_core.io import (
     MESH_SUFFIXES,
-    atomic_path,
-    atomic_write_bytes,
     natural_key,
     read_mesh,
     read_sequence,
@@ -26,7 +24,7 @@ def body():
     from sst_core.body import BodyModel, Identity
 
     model = BodyModel("notoes_collapse5pc")
-    vertices = model.rest_vertices([Identity("a", {})])[0].numpy()  # (615, 3)
+    vertices = model.neutral_vertices([Identity("a", {})])[0].numpy()  # (615, 3)
     return vertices, np.asarray(model.faces, np.int64)
 
 
@@ -226,7 +224,8 @@ def test_truncated_ply(tmp_path, body):
     path.write_bytes(data[: len(data) * 2 // 3])
     with pytest.raises(InputError) as e:
         read_mesh(path)
-    error(e, path, "cannot read as PLY", "truncated")
+    # every read error says "corrupt or truncated?"; this one must also give the cause
+    error(e, path, "cannot read as PLY", "unexpected length")
 
 
 def test_corrupt_obj(tmp_path):
@@ -419,23 +418,6 @@ def test_atomic_write_keeps_old_file_when_writer_fails(tmp_path, body, monkeypat
     monkeypatch.undo()
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["a.ply"]
-
-
-def test_atomic_path_context_manager(tmp_path):
-    target = tmp_path / "sub" / "corpus.npz"
-    with atomic_path(target) as part:
-        assert part.parent == target.parent and part.name.endswith(".npz")
-        np.savez(part, x=np.arange(3))
-        assert not target.exists()
-    np.testing.assert_array_equal(np.load(target)["x"], np.arange(3))
-    with pytest.raises(RuntimeError), atomic_path(target, force=True) as part:
-        part.write_bytes(b"partial")
-        raise RuntimeError("crash")
-    assert np.load(target)["x"].tolist() == [0, 1, 2]
-    assert [p.name for p in target.parent.iterdir()] == ["corpus.npz"]
-    with pytest.raises(InputError) as e:
-        atomic_write_bytes(tmp_path / "sub", b"x", force=True)
-    error(e, tmp_path / "sub", "is a folder")
 
 
 def test_write_sequence_writes_nothing_if_a_target_exists(tmp_path, body):

@@ -4,13 +4,13 @@ import pytest
 import torch
 from torch import nn
 
+from sst_core.generators import build_generator
 from sst_core.model import (
     PRESETS,
     AdaptiveResBlock,
     Discriminator,
     Generator,
     ModelConfig,
-    build_generator,
     count_parameters,
 )
 

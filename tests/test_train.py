@@ -3,7 +3,6 @@
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -16,7 +15,6 @@ from sst_core.checkpoint import load_checkpoint, read_checkpoint
 from sst_core.corpus import SPLITS, Corpus
 from sst_core.losses import discriminator_loss
 from sst_core.metrics import rmse
-from sst_core.transfer import run_model
 from sst_core.model import PRESETS, Generator
 from sst_core.train import (
     TrainConfig,
@@ -26,6 +24,7 @@ from sst_core.train import (
     learning_rate,
     make_batch,
 )
+from sst_core.transfer import run_model
 
 
 def _config(corpus, out, **overrides) -> TrainConfig:
@@ -306,9 +305,6 @@ def test_resume_of_a_finished_run_does_nothing(tiny_corpus, tmp_path):
 
 @pytest.mark.slow
 def test_two_process_ddp_run_on_gloo(tiny_corpus, tmp_path):
-    torchrun = shutil.which("torchrun")
-    if torchrun is None:
-        pytest.skip("torchrun not on PATH")
     out = tmp_path / "ddp"
     command = [
         sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from sst_core.body import Identity
 from sst_core.checkpoint import load_checkpoint
 from sst_core.cli.transfer import main
-from sst_core.body import Identity
 from sst_core.io import read_mesh, read_sequence, write_mesh, z_up_to_y_up
 from sst_core.transfer import transfer
 
@@ -125,8 +125,8 @@ def test_identity_and_sequence_counts_differ(tiny_example, tmp_path, capsys):
     from sst_core.body import get_body
 
     other = get_body("notoes_collapse10pc")
-    identity = write_mesh(tmp_path / "big.ply", other.rest_vertices([Identity("x", {})])[0].numpy(),
-                          other.faces)  # fmt: skip
+    big = other.neutral_vertices([Identity("x", {})])[0].numpy()  # (1229, 3)
+    identity = write_mesh(tmp_path / "big.ply", big, other.faces)
     status, err = run(capsys, identity, tiny_example.seq, "-o", tmp_path / "o")
     assert status == 2
     shown = on_screen(err)

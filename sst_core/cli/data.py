@@ -21,9 +21,11 @@ def parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("list", help="identities and motions with their splits")
     ls.add_argument("--json", action="store_true", help="machine-readable output")
     ex = sub.add_parser("export", help="write identity.ply, seq/ and gt/ for one example")
-    ex.add_argument("--identity", required=True, help="source identity (the one moving)")
+    ex.add_argument("--source", required=True,
+                    help="the moving body: its motion is the input sequence seq/")  # fmt: skip
     ex.add_argument("--motion", required=True)
-    ex.add_argument("--target", required=True, help="target identity (shape to transfer)")
+    ex.add_argument("--target", required=True,
+                    help="the identity: the shape to transfer, written as identity.ply")
     ex.add_argument("--out", required=True)
     ex.add_argument("--frames", type=int, default=None, help="keep the first N frames")
     demo = sub.add_parser("demo", help="write the embedded default example")
@@ -60,7 +62,7 @@ def _main(argv) -> int:
         _list(args)
     elif args.command == "export":
         paths = export_example(
-            args.out, args.identity, args.motion, args.target, args.topology,
+            args.out, args.source, args.motion, args.target, args.topology,
             frames=args.frames, force=args.force,
         )  # fmt: skip
         print(f"wrote {paths.root}")

@@ -23,11 +23,16 @@ def parser() -> argparse.ArgumentParser:
         "--method",
         action="append",
         default=[],
-        metavar="NAME=CHECKPOINT",
-        help="a method to evaluate, e.g. proposed_with_d=runs/d/last.pt (repeatable); "
-        "ratios are taken to the one named npt",
+        metavar="NAME=CKPT[,CKPT...]",
+        help="a method to evaluate, e.g. proposed_with_d=runs/d_s0/last.pt,runs/d_s1/last.pt "
+        "(one checkpoint per seed; repeatable); ratios are taken to the one named npt",
     )
     p.add_argument("--copy-floor", action="store_true", help="add the copy-the-input floor")
+    p.add_argument("--arap", action="store_true",
+                   help="add the training-free as-rigid-as-possible fit as method arap")
+    p.add_argument("--schedule", metavar="DIR",
+                   help="add every method of a Table-1 schedule folder (python -m "
+                   "sst_core.schedule), seeds averaged, and record its budget")  # fmt: skip
     p.add_argument("--out", required=True, help="folder for report.{md,csv,json,png}")
     p.add_argument("--splits", nargs="+", default=list(SPLITS), choices=list(SPLITS))
     p.add_argument("--batch", type=int, default=4, help="triplets per forward pass")
@@ -46,10 +51,19 @@ def _main(argv) -> int:
         if name in checkpoints:
             raise InputError(None, f"--method {name!r} given twice")
         checkpoints[name] = path
+    budget = None
+    if args.schedule:
+        from sst_core.schedule import finished_runs
+
+        budget, runs = finished_runs(args.schedule)
+        for name, paths in runs.items():
+            if name in checkpoints:
+                raise InputError(None, f"--method {name!r} is also in --schedule")
+            checkpoints[name] = paths
     check_targets(args.out, force=args.force)  # fail before the long part
     report = evaluate(
         args.corpus, checkpoints, copy_floor=args.copy_floor, splits=args.splits,
-        batch_size=args.batch, device=args.device,
+        batch_size=args.batch, device=args.device, arap=args.arap, budget=budget,
     )  # fmt: skip
     for path in write_report(report, args.out, force=args.force):
         print(f"wrote {path}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import inspect
 import json
 import signal
 import sys
@@ -22,25 +23,52 @@ from sst_core.model import PRESETS
 from sst_core.train import LOSS_KINDS, TrainConfig, train
 
 
+def field_help(cls) -> dict:
+    """``{field name: its description}`` from a numpydoc ``Parameters`` section.
+
+    A line ``a, b : type`` documents both fields; the indented lines under it are the
+    description, joined into one line.
+    """
+    doc = inspect.cleandoc(cls.__doc__ or "")
+    section = doc.split("Parameters\n----------\n", 1)[-1]
+    helps, names = {}, []
+    for line in section.splitlines():
+        if not line.strip() or not line.startswith(" "):
+            if " : " in line:
+                names = [n.strip() for n in line.split(" : ")[0].split(",")]
+                for n in names:
+                    helps[n] = ""
+            continue
+        for n in names:
+            helps[n] = (helps[n] + " " + line.strip()).strip()
+    return helps
+
+
 def parser() -> argparse.ArgumentParser:
-    """The command line, generated from :class:`TrainConfig`."""
-    p = argparse.ArgumentParser(prog="sst-train", description=__doc__.split("\n")[0])
+    """The command line, generated from :class:`TrainConfig` (its docstring is the help)."""
+    p = argparse.ArgumentParser(
+        prog="sst-train",
+        description=__doc__.split("\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     defaults = TrainConfig()
+    helps = field_help(TrainConfig)
     for field in dataclasses.fields(TrainConfig):
         if field.name in ("weights", "discriminator", "amp"):
             continue
         value = getattr(defaults, field.name)
         kwargs = {"preset": {"choices": list(PRESETS)}, "loss": {"choices": list(LOSS_KINDS)}}
-        kwargs = kwargs.get(field.name, {})
+        kwargs = dict(kwargs.get(field.name, {}), help=helps.get(field.name, " ") or " ")
         flag = f"--{field.name.replace('_', '-')}"
         if isinstance(value, bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value)
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value, **kwargs)
         else:
             p.add_argument(flag, type=type(value), default=value, **kwargs)
     p.add_argument("--no-discriminator", action="store_true", help="the paper's variant without D")
     p.add_argument("--no-amp", action="store_true", help="no bf16 autocast on CUDA")
     for name in ("adversarial", "reconstruction", "edge", "distance"):
-        p.add_argument(f"--w-{name}", type=float, default=getattr(defaults.weights, name))
+        p.add_argument(f"--w-{name}", type=float, default=getattr(defaults.weights, name),
+                       help=f"loss weight of the {name} term (the paper's by default)")  # fmt: skip
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument(
         "--export",

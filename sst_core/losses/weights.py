@@ -15,7 +15,9 @@ class LossWeights:
     Attributes
     ----------
     adversarial : float
-        Weight of :func:`generator_adversarial_loss`; 0 trains without the discriminator.
+        Weight of :func:`generator_adversarial_loss` in the generator's loss. Setting it
+        to 0 removes D's signal from G but still trains D; the paper's variant without D
+        is ``TrainConfig.discriminator = False`` (``sst-train --no-discriminator``).
     reconstruction : float
         Weight of :func:`reconstruction_loss`.
     edge : float

@@ -145,12 +145,6 @@ def _merge(*poses):
     return out
 
 
-def _side(pose, side):
-    """Give every sided joint of a left-side pose the side ``side``."""
-    sided = ("hip", "knee", "ankle", "clavicle", "shoulder", "elbow", "wrist")
-    return {f"{k}.{side}" if k in sided else k: v for k, v in pose.items()}
-
-
 def _loop_keys(poses, start, period, cycles):
     """``((frame, pose), ...)`` repeating ``poses`` evenly ``cycles`` times from ``start``."""
     step = period / len(poses)
@@ -165,7 +159,6 @@ GUARD = _merge(SOFT_KNEES, {
     "elbow": {"flex": 125.0},
     "neck": {"flex": 8.0},
 })
-ARMS_T = {"shoulder": {"abd": 85.0}, "elbow": {"flex": 10.0}}
 
 
 def _arm_circle(k):

@@ -120,7 +120,8 @@ def root(pitch=0.0, roll=0.0, yaw=0.0) -> np.ndarray:
     return _euler(pitch, roll, yaw).as_rotvec()
 
 
-# joint name -> (bones, angle function, mirrored for the right side)
+# joint name -> (bones it drives, function of its keyword angles -> one rotation vector);
+# sided joints (SIDED) are mirrored for the right side by pose_rotvecs
 JOINTS = {
     "root": (("root",), root),
     "spine": (SPINE_BONES, torso),
