@@ -6,7 +6,7 @@ pre-drawn batch, so the timed ``train_step`` is the network, the losses and both
 optimiser steps (with the discriminator, the default) and not the posing of the body
 model. Rows:
 
-- preset ``small`` at 615, 1,229 and 12,272 vertices, whole mesh (``vertices=0``)
+- preset ``small`` at 615, 1,229 and 12,272 vertices, whole mesh (``max_vertices=0``)
   versus a ``--subset`` (endpoints of ``subset // 2`` random edges);
 - preset ``paper`` at the subset size on the 12,272-vertex mesh;
 - preset ``paper`` on the whole 12,272-vertex mesh at batch 1 and 2 (does full-resolution
@@ -60,7 +60,7 @@ def worker(spec: dict) -> dict:
 
     config = train.TrainConfig(
         corpus=spec["corpus"], out=spec["out"], preset=spec["preset"], batch=spec["batch"],
-        vertices=spec["vertices"], steps=1000, warmup=1, threads=spec["threads"],
+        max_vertices=spec["vertices"], steps=1000, warmup=1, threads=spec["threads"],
     )  # fmt: skip
     trainer = train.Trainer(config)
     fixed = trainer.corpus.sample("train", config.batch, trainer.rng)

@@ -20,6 +20,7 @@ A checkpoint is a ``torch.save`` dict::
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 from pathlib import Path
@@ -59,24 +60,67 @@ def read_checkpoint(path) -> dict:
     return data
 
 
+@dataclasses.dataclass(frozen=True)
+class CheckpointInfo:
+    """What a loaded model's file said about it, attached once as ``model.checkpoint``.
+
+    Attributes
+    ----------
+    path : Path
+        The file.
+    sha256 : str
+        Its digest (what caches key on).
+    method : str
+        A key of :data:`sst_core.generators.GENERATORS`.
+    topology : str
+        The anny topology it was trained on (information: any mesh in correspondence runs).
+    n_vertices : int
+        That topology's vertex count.
+    step : int
+        Optimisation steps done.
+    metrics : dict
+        The last validation metrics.
+    model_config, train_config : dict
+        The configs it was built and trained with.
+    corpus : dict
+        ``{"seed", "digest"}`` of the corpus it was trained on.
+    """
+
+    path: Path
+    sha256: str
+    method: str
+    topology: str
+    n_vertices: int
+    step: int
+    metrics: dict
+    model_config: dict
+    train_config: dict
+    corpus: dict
+
+
 def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
     """Rebuild a generator from a checkpoint file alone.
 
-    The returned module is in eval mode, float32, and carries ``topology``,
-    ``n_vertices``, ``metrics``, ``step`` and ``fingerprint`` (sha256 of the file)
-    attributes.
+    The returned module is in eval mode and float32; ``model.checkpoint`` is its
+    :class:`CheckpointInfo`.
     """
     path = Path(path)
     data = read_checkpoint(path)
-    model = build_generator(data.get("method", "sst"), ModelConfig.from_dict(data["model_config"]))
-    state = {k: v.float() for k, v in data["generator"].items()}
-    model.load_state_dict(state)
-    model.topology = data["topology"]
-    model.n_vertices = int(data["n_vertices"])
-    model.metrics = data.get("metrics", {})
-    model.step = int(data.get("step", 0))
-    model.fingerprint = hashlib.sha256(path.read_bytes()).hexdigest()
-    model.checkpoint_path = path
+    method = data.get("method", "sst")
+    model = build_generator(method, ModelConfig.from_dict(data["model_config"]))
+    model.load_state_dict({k: v.float() for k, v in data["generator"].items()})
+    model.checkpoint = CheckpointInfo(
+        path=path,
+        sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
+        method=method,
+        topology=data["topology"],
+        n_vertices=int(data["n_vertices"]),
+        step=int(data.get("step", 0)),
+        metrics=data.get("metrics", {}),
+        model_config=data["model_config"],
+        train_config=data.get("train_config", {}),
+        corpus=data.get("corpus", {}),
+    )
     return model.to(device).eval()
 
 

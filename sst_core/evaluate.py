@@ -194,17 +194,17 @@ def mean_over_seeds(runs: list) -> dict:
 
 
 def _checkpoint_meta(model, corpus: Corpus) -> dict:
-    data = read_checkpoint(model.checkpoint_path)
-    trained_on = data.get("corpus", {}).get("digest")
+    info = model.checkpoint
+    trained_on = info.corpus.get("digest")
     return {
-        "path": str(model.checkpoint_path),
-        "sha256": model.fingerprint,
-        "method": data.get("method", "sst"),
-        "step": model.step,
-        "topology": model.topology,
-        "n_vertices": model.n_vertices,
-        "model_config": data["model_config"],
-        "discriminator": data.get("train_config", {}).get("discriminator"),
+        "path": str(info.path),
+        "sha256": info.sha256,
+        "method": info.method,
+        "step": info.step,
+        "topology": info.topology,
+        "n_vertices": info.n_vertices,
+        "model_config": info.model_config,
+        "discriminator": info.train_config.get("discriminator"),
         "parameters": count_parameters(model),
         "corpus_digest": trained_on,
         "same_corpus": trained_on == corpus.manifest["digest"],

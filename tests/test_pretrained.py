@@ -35,7 +35,7 @@ def test_shipped_checkpoint_is_small_fp16_and_complete():
 
 def test_loads_as_the_default_topology():
     model = sst_core.load_pretrained()
-    assert model.topology == "notoes" and model.n_vertices == 12272
+    assert model.checkpoint.topology == "notoes" and model.checkpoint.n_vertices == 12272
     assert not model.training
 
 

@@ -203,8 +203,9 @@ def test_checkpoint_round_trip_gives_the_same_outputs(tiny_corpus, tmp_path):
     t.save()
     model = load_checkpoint(tmp_path / "last.pt")
     assert not model.training
-    assert (model.topology, model.n_vertices, model.step) == ("notoes_collapse5pc", 615, 2)
-    assert len(model.fingerprint) == 64
+    info = model.checkpoint
+    assert (info.topology, info.n_vertices, info.step) == ("notoes_collapse5pc", 615, 2)
+    assert len(info.sha256) == 64 and info.path == tmp_path / "last.pt"
     x = t.corpus.eval_triplets("val_unseen_identity")
     t.generator.eval()
     with torch.no_grad():

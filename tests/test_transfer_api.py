@@ -25,8 +25,9 @@ def meshes(tiny_corpus):
 def test_load_checkpoint_rebuilds_the_saved_model(tiny_checkpoint):
     model = load_checkpoint(tiny_checkpoint)
     assert isinstance(model, Generator) and not model.training
-    assert (model.topology, model.n_vertices, model.step) == ("notoes_collapse5pc", 615, 7)
-    assert model.metrics["val_unseen_identity"]["rmse_m"] == 0.1
+    info = model.checkpoint
+    assert (info.topology, info.n_vertices, info.step) == ("notoes_collapse5pc", 615, 7)
+    assert info.metrics["val_unseen_identity"]["rmse_m"] == 0.1 and len(info.sha256) == 64
     assert model.head.weight.abs().max() > 0
     assert all(p.dtype == torch.float32 for p in model.parameters())
 

@@ -1,0 +1,87 @@
+"""The methods the explorer compares: ``NAME=CHECKPOINT`` or ``NAME=DIR``.
+
+A checkpoint is a model run here (cached per frame); a folder holds meshes another tool
+produced, named as the input frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+
+from sst_core.errors import InputError
+from sst_viewer.frames.cache import FrameCache
+from sst_viewer.frames.compute import MethodTrack, model_frames, output_folder_frames
+from sst_viewer.loader import Inputs
+
+DEFAULT_NAME = "sst"
+NAME_PATTERN = r"[A-Za-z0-9_.+-]{1,24}"
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodSpec:
+    """One method to show.
+
+    Attributes
+    ----------
+    name : str
+        Panel title and legend entry.
+    checkpoint : Path or None
+        A model checkpoint; ``None`` with ``folder`` ``None`` is the shipped model.
+    folder : Path or None
+        Precomputed output meshes.
+    """
+
+    name: str
+    checkpoint: Path | None = None
+    folder: Path | None = None
+
+    @staticmethod
+    def parse(text: str, kind: str) -> "MethodSpec":
+        """``NAME=PATH`` of ``--method`` (``kind="checkpoint"``) or ``--output`` (``"folder"``).
+
+        Examples
+        --------
+        >>> MethodSpec.parse("npt=runs/npt/last.pt", "checkpoint").checkpoint
+        PosixPath('runs/npt/last.pt')
+        """
+        name, sep, path = text.partition("=")
+        flag = "--method" if kind == "checkpoint" else "--output"
+        if not sep or not path or not re.fullmatch(NAME_PATTERN, name):
+            raise InputError(None, f"{flag} expects NAME=PATH (NAME of letters, digits, "
+                                   f"_.+-, at most 24), got {text!r}")
+        return MethodSpec(name, **{kind: Path(path)})
+
+    @property
+    def source(self) -> str:
+        """Where its output comes from, for the legend."""
+        if self.folder is not None:
+            return str(self.folder)
+        return str(self.checkpoint) if self.checkpoint else "shipped model"
+
+
+def load_model(checkpoint=None):
+    """The model of ``checkpoint``, else the shipped one."""
+    from sst_core.checkpoint import load_checkpoint
+    from sst_core.transfer import load_pretrained
+
+    return load_checkpoint(checkpoint) if checkpoint else load_pretrained()
+
+
+def method_track(
+    spec: MethodSpec, inputs: Inputs, *, cache_dir=None, batch_size: int = 8
+) -> MethodTrack:
+    """The lazy track of ``spec`` on ``inputs`` (a model is loaded now, run later)."""
+    if spec.folder is not None:
+        verts = output_folder_frames(
+            spec.folder, inputs.frame_names, inputs.faces, inputs.n_vertices, spec.name
+        )
+        source = spec.source
+    else:
+        model = load_model(spec.checkpoint)
+        cache = FrameCache(cache_dir, inputs.identity, inputs.faces, model.checkpoint.sha256)
+        verts = model_frames(model, inputs.identity, inputs.faces, inputs.poses,
+                             batch_size=batch_size, cache=cache, name=spec.name)
+        source = f"{spec.source}, step {model.checkpoint.step:,}"
+    return MethodTrack.of(spec.name, source, verts, inputs.reference, inputs.faces)
