@@ -388,8 +388,8 @@ class Corpus:
             Source of randomness; the same state gives the same batch.
         identity_posed : float
             Probability, per triplet, that the target identity is shown in a random frame
-            of a motion of the split instead of the neutral pose (splits that define an
-            identity pose always use it).
+            of a keyframed motion of the split instead of the neutral pose (splits that
+            define an identity pose always use theirs).
         random_share : float, optional
             Probability, per triplet, of a random clip rather than a keyframed one; by
             default every motion of the split is equally likely.
@@ -417,7 +417,11 @@ class Corpus:
             np.concatenate([source, target]), np.tile(motion, 2), np.tile(frame, 2)
         )
         identity_splits = split_definition(split)[3]
-        pose_motions = motions if identity_splits is None else self._motions_of(identity_splits)
+        # an identity mesh comes in a plausible pose: a keyframed one, not a random clip's
+        is_random = [self.motions[m]["split"].startswith("random") for m in motions]
+        keyframed = motions[~np.array(is_random, dtype=bool)]
+        own = keyframed if len(keyframed) else motions
+        pose_motions = own if identity_splits is None else self._motions_of(identity_splits)
         chance = identity_posed if identity_splits is None else 1.0
         shown = rng.random(batch) < chance
         identity_motion = np.where(shown, rng.choice(pose_motions, batch), -1)
