@@ -59,13 +59,16 @@ def main(argv=None) -> int:
 
     base = run(t.pose, t.identity)
     base_rmse = float(np.mean(rmse(base, t.gt)))
-    lines = [f"# {machine()}", f"# model step {model.checkpoint.step}, {SPLIT}, {len(t.target)} triplets",
-             f"unturned RMSE {1000 * base_rmse:.2f} mm"]  # fmt: skip
+    lines = [
+        f"# {machine()}",
+        f"# model step {model.checkpoint.step}, {SPLIT}, {len(t.target)} triplets",
+        f"unturned RMSE {1000 * base_rmse:.2f} mm",
+    ]
     shift = torch.tensor([1.3, -0.4, -0.9])
     moved = run(t.pose + shift, t.identity - 2.0 * shift)
     drift = float((moved - shift - base).norm(dim=-1).max())
-    lines.append(f"moved (poses by {tuple(round(float(x), 2) for x in shift)} m, identity elsewhere): "
-                 f"output moves "
+    moved_by = tuple(round(float(x), 2) for x in shift)
+    lines.append(f"moved (poses by {moved_by} m, identity elsewhere): output moves "
                  f"{1000 * drift:.4f} mm beyond the shift (target <= 0.1)")  # fmt: skip
     for degrees in (30.0, 90.0, 180.0):
         turned = run(_turn(t.pose, degrees), _turn(t.identity, degrees))

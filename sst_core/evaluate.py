@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from sst_core.atomic import atomic_path, atomic_write_bytes, check_target
 from sst_core.baselines import CopyInput
-from sst_core.checkpoint import load_checkpoint, read_checkpoint
+from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import SPLITS, Corpus, Triplets
 from sst_core.errors import InputError
 from sst_core.metrics import hausdorff_batch, masked_rmse, pmd, rmse, rmse_centred

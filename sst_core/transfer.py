@@ -26,6 +26,7 @@ import torch
 
 from sst_core.checkpoint import load_checkpoint
 from sst_core.frames import Frame, canonical_inputs, identity_frame, pose_frame
+from sst_core.inference import fast_deform
 from sst_core.model import Generator
 
 PRETRAINED = "sst_pretrained.pt"
@@ -96,7 +97,13 @@ def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch
             f"frames have {pose.shape[1]:,} vertices, the identity {prepared.n_vertices:,}"
         )
     frame = pose_frame(pose, prepared.canonical)
-    out = model.deform(canonical_inputs(pose, frame, prepared.faces), prepared.style)
+    inputs = canonical_inputs(pose, frame, prepared.faces)
+    # the fused path computes exactly Generator.deform (tested to 1e-5 m), without autograd;
+    # subclasses that override deform (the absolute-output ablation) take their own
+    if type(model) is Generator and not torch.is_grad_enabled():
+        out = fast_deform(model, inputs, prepared.style)
+    else:
+        out = model.deform(inputs, prepared.style)
     return frame.to_world(out.to(pose.dtype))
 
 

@@ -1,0 +1,211 @@
+r"""A faster ``Generator.deform`` for inference: same outputs, fewer passes over memory.
+
+:func:`fast_deform` computes what :meth:`sst_core.model.Generator.deform` computes (equal
+within float32 rounding) from the same weights and the same ``style``, with the network
+rewritten by exact identities so that less element-wise work is left between the
+matrix products:
+
+- **One frame at a time, the model's layout, plain products.** A frame's activations
+  are ``(C, V)``, so instance norm statistics reduce along contiguous rows and the
+  style's modulations are read in place; each 1x1 convolution of a chunk is one
+  ``torch.mm`` of ``(C_out, C_in)`` by ``(C_in, v)`` written straight into its
+  destination (``out=``), with no bias pass. Frames of a batch run one after the other:
+  one frame's tensors stay in the cache, a batch's do not, and batching buys nothing
+  else on a CPU (the old path is slower per frame at batch 4 than at batch 1).
+- **No decoder biases.** Instance normalisation removes any per-channel constant, so
+  the biases of the stage convolutions and of each block's first convolution vanish, and
+  the biases of a block's output convolutions (``conv2``, ``conv_s``) vanish in the next
+  stage's normalisation. Only the last block's reach the head; they are folded into the
+  head's bias: ``b_head + W_head (b_2 + b_s)``.
+- **One normalisation per stage input.** Each stage's convolution output ``y`` goes
+  through ``IN`` and then, inside the block, through ``IN`` again (``norm1`` and
+  ``norm_s`` read the same tensor). ``IN(y)`` has mean 0 and variance ``v / (v + eps)``,
+  so ``IN(IN(y)) = (y - mu) * r`` with ``r = 1 / sqrt(v + eps) / sqrt(v / (v + eps) +
+  eps)``: one set of statistics, one pass, shared by both AdaINs.
+- **Lean element-wise steps.** The normalisation is one multiply-add with per-channel
+  coefficients, ``IN(x) * scale + shift`` another, both into preallocated chunk buffers;
+  the ReLUs are in place, ``conv2`` accumulates onto the shortcut's output with
+  ``addmm_``, and the statistics are sums gathered chunk by chunk while each chunk is
+  still in the cache (``torch.var_mean`` on a whole tensor is ten times slower than a
+  sum on this CPU build).
+- **Vertex chunks.** Between two instance-norm statistics, all the work (normalise,
+  modulate, ReLU, the products, the next stage's convolution; the whole encoder) runs
+  over chunks of vertices small enough to stay in the core's cache, instead of
+  streaming whole tensors through memory between steps. Per stage only three tensors
+  of ``(B, C, V)`` are written: the stage input, ``conv1``'s output and the block's
+  output, which the statistics need whole.
+
+The statistics are the only whole-mesh quantities, as in the model, so the result does
+not depend on the chunk size (beyond rounding).
+
+``torch.compile`` does work on this CPU build (inductor and gcc), but it took 30 s to
+compile one element-wise AdaIN chain, and the fused kernel ran no faster than the same
+chain as the preallocated eager kernels used here; so it is not used.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from sst_core.model import Generator
+
+CHUNK = 2048  # vertices per chunk: measured best of 1024-4096 (bench/bench_infer.py)
+
+
+def _w(conv: torch.nn.Conv1d) -> torch.Tensor:
+    """The ``(C_out, C_in)`` matrix of a 1x1 convolution (a view)."""
+    return conv.weight[:, :, 0]
+
+
+class _Moments:
+    """A ``(C, V)`` convolution output written chunk by chunk, and its per-channel moments.
+
+    The tensor is stored less a per-channel shift, the mean of its first chunk, which
+    instance normalisation removes anyway; so the sums of the stored values and of
+    their squares give the variance without catastrophic cancellation, and need no
+    centring pass. Each chunk's sums are taken while it is still in the cache, in
+    float32 over one chunk; the totals over chunks in float64.
+    """
+
+    def __init__(self, channels: int, n_chunks: int, like: torch.Tensor):
+        self.shift = None  # (C, 1), set by the first chunk
+        self.sums = like.new_empty(2, channels, n_chunks)  # sums, norms per chunk
+        self.count = 0
+
+    def product(self, weight: torch.Tensor, x: torch.Tensor, out: torch.Tensor, k: int):
+        """``out = weight @ x - shift`` for chunk ``k`` (in order), its sums kept; ``out``."""
+        if self.shift is None:
+            torch.mm(weight, x, out=out)
+            self.shift = out.mean(dim=1, keepdim=True)  # (C, 1)
+            out.sub_(self.shift)
+        else:
+            torch.addmm(self.shift, weight, x, beta=-1, out=out)
+        torch.sum(out, dim=1, out=self.sums[0, :, k])
+        torch.linalg.vector_norm(out, dim=1, out=self.sums[1, :, k])
+        self.count += out.shape[1]
+        return out
+
+    def coefficients(self, eps: float, twice: bool) -> tuple:
+        """``(rate, offset)``, each ``(C, 1)``, with ``IN(y) = stored * rate + offset``.
+
+        With ``twice``, those of ``IN(IN(y))`` (module docstring).
+        """
+        sums = self.sums.double()
+        m = sums[0].sum(dim=1, keepdim=True) / self.count  # (C, 1): E[d]
+        var = ((sums[1] ** 2).sum(dim=1, keepdim=True) / self.count - m * m).clamp_min_(0.0)
+        rate = torch.rsqrt(var + eps)
+        if twice:  # IN(y) has mean 0 and variance var / (var + eps)
+            rate = rate * torch.rsqrt(var * rate * rate + eps)
+        return rate.to(self.sums.dtype), (-m * rate).to(self.sums.dtype)
+
+
+def _affine(out, x, scale, shift) -> torch.Tensor:
+    """``x * scale + shift`` into ``out`` (two kernels: ``addcmul`` is 2x slower here)."""
+    return torch.mul(x, scale, out=out).add_(shift)
+
+
+def _adain_relu(out, normalised, modulation: tuple, sl: slice) -> torch.Tensor:
+    """``relu(normalised * scale + shift)`` into ``out (C, v)`` for the chunk ``sl``."""
+    scale, shift = modulation
+    return _affine(out, normalised, scale[:, sl], shift[:, sl]).relu_()
+
+
+@torch.no_grad()
+def fast_deform(model: Generator, pose_in: torch.Tensor, style: list, chunk: int = CHUNK):
+    """``model.deform(pose_in, style)``, faster (module docstring).
+
+    Parameters
+    ----------
+    model : Generator
+        The network (its weights are read, never changed).
+    pose_in : torch.Tensor
+        Canonical posed inputs ``(B, V, C_in)``.
+    style : list
+        ``model.style(identity_in)`` for ``B`` identities or one (broadcast).
+    chunk : int
+        Vertices per chunk of the element-wise work; the result does not depend on it
+        beyond rounding.
+
+    Returns
+    -------
+    torch.Tensor
+        ``(B, V, 3)``, as ``model.deform`` returns.
+
+    Raises
+    ------
+    ValueError
+        If ``pose_in`` does not have the model's input channels, or ``chunk < 1``.
+
+    Examples
+    --------
+    >>> from sst_core.model import PRESETS
+    >>> g = Generator(PRESETS["tiny"]).eval()
+    >>> pose, identity = torch.rand(2, 50, 3), torch.rand(2, 50, 3)
+    >>> style = g.style(identity)
+    >>> torch.allclose(fast_deform(g, pose, style), g.deform(pose, style), atol=1e-6)
+    True
+    """
+    config = model.config
+    if pose_in.ndim != 3 or pose_in.shape[2] != config.in_channels:
+        raise ValueError(
+            f"pose_in must be (B, V, {config.in_channels}), got {tuple(pose_in.shape)}"
+        )
+    if chunk < 1:
+        raise ValueError(f"chunk must be positive, got {chunk}")
+    # one item at a time: a frame's tensors fit in the cache, a batch's do not
+    offsets = torch.stack([
+        _offsets(model, pose_in[b].t(), [
+            tuple(tuple(m[b if m.shape[0] > 1 else 0] for m in pair) for pair in block)
+            for block in style
+        ], chunk)
+        for b in range(pose_in.shape[0])
+    ])  # (B, 3, V)  # fmt: skip
+    return pose_in[..., :3] + offsets.transpose(1, 2)
+
+
+def _offsets(model: Generator, inputs: torch.Tensor, style: list, chunk: int) -> torch.Tensor:
+    """The decoder's offsets ``(3, V)`` of one item: ``inputs (C_in, V)``, ``(C, V)`` style."""
+    n = inputs.shape[1]
+    eps = model.stage_norms[0].eps
+    buffers = [inputs.new_empty(max(model.config.decoder), min(chunk, n)) for _ in range(2)]
+    chunks = list(enumerate(slice(s, min(s + chunk, n)) for s in range(0, n, chunk)))
+    # the encoder and the first stage's convolution: only the stage's output is kept
+    first = model.stage_convs[0]
+    y = inputs.new_empty(first.out_channels, n)  # (C, V)
+    y_moments = _Moments(first.out_channels, len(chunks), y)
+    for k, sl in chunks:
+        x = inputs[:, sl]  # (C_in, v)
+        for conv in model.encoder:
+            x = torch.addmm(conv.bias[:, None], _w(conv), x).relu_()
+        y_moments.product(_w(first), x, y[:, sl], k)  # no bias: IN removes it
+    offsets = inputs.new_empty(3, n)  # (3, V)
+    for i, (block, (m1, m2, ms)) in enumerate(zip(model.blocks, style)):
+        c = y.shape[0]
+        rate, offset = y_moments.coefficients(eps, twice=True)  # stage norm, norm1/norm_s
+        z = torch.empty_like(y)  # conv1's output, (C, V)
+        z_moments = _Moments(c, len(chunks), z)
+        out = torch.empty_like(y)  # the block's output, (C, V)
+        for k, sl in chunks:
+            yn, h = (buf[:c, : sl.stop - sl.start] for buf in buffers[:2])
+            _affine(yn, y[:, sl], rate, offset)  # IN(IN(y))
+            z_moments.product(_w(block.conv1), _adain_relu(h, yn, m1, sl), z[:, sl], k)
+            torch.mm(_w(block.conv_s), _adain_relu(h, yn, ms, sl), out=out[:, sl])
+        rate, offset = z_moments.coefficients(eps, twice=False)
+        last = i + 1 == len(model.blocks)
+        following = model.head if last else model.stage_convs[i + 1]
+        if not last:
+            y = y.new_empty(following.out_channels, n)
+            y_moments = _Moments(following.out_channels, len(chunks), y)
+        for k, sl in chunks:
+            zn, h = (buf[:c, : sl.stop - sl.start] for buf in buffers[:2])
+            _affine(zn, z[:, sl], rate, offset)
+            o = out[:, sl].addmm_(_w(block.conv2), _adain_relu(h, zn, m2, sl))  # + conv_s's
+            # the next convolution while the chunk is in the cache
+            if last:
+                torch.mm(_w(model.head), o, out=offsets[:, sl])
+            else:
+                y_moments.product(_w(following), o, y[:, sl], k)
+    # the biases of the last block's output convolutions, which no IN removes
+    last = model.blocks[-1]
+    bias = model.head.bias + _w(model.head) @ (last.conv2.bias + last.conv_s.bias)  # (3,)
+    return offsets.add_(bias[:, None]).tanh_().mul_(model.config.output_scale)

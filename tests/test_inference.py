@@ -1,0 +1,168 @@
+"""The fast inference path (sst_core.inference) against Generator.deform, the reference."""
+
+import copy
+import dataclasses
+import doctest
+
+import pytest
+import torch
+from torch import nn
+
+import sst_core.inference
+from sst_core.inference import _Moments, fast_deform
+from sst_core.model import PRESETS, Generator
+
+
+def perturbed(preset: str, normals: bool, seed: int = 0, dtype=torch.float64) -> Generator:
+    """A generator of ``preset`` with every parameter random, the head included."""
+    torch.manual_seed(seed)
+    model = Generator(dataclasses.replace(PRESETS[preset], normals=normals)).eval()
+    with torch.no_grad():
+        for p in model.parameters():  # default-scale weights, non-zero biases and head
+            p.add_(0.1 * torch.randn_like(p))
+    return model.to(dtype)
+
+
+def inputs(model: Generator, n_items: int, n_verts: int, seed: int = 1, dtype=torch.float64):
+    """Canonical-looking pose and identity inputs ``(B, V, C_in)``, normals unit length."""
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for _ in range(2):
+        x = torch.rand(n_items, n_verts, 3, generator=g, dtype=dtype) - 0.5
+        x = x * torch.tensor([0.5, 0.3, 1.7], dtype=dtype)
+        if model.config.normals:
+            x = torch.cat([x, nn.functional.normalize(torch.randn_like(x), dim=-1)], dim=-1)
+        out.append(x)
+    return out
+
+
+@pytest.mark.parametrize("preset", ["tiny", "small"])
+@pytest.mark.parametrize("normals", [False, True])
+@pytest.mark.parametrize("style_items", [3, 1])
+def test_equals_deform_in_float64(preset, normals, style_items):
+    model = perturbed(preset, normals)
+    pose, identity = inputs(model, 3, 300)
+    with torch.no_grad():
+        style = model.style(identity[:style_items])  # 1: broadcast over the batch
+        want = model.deform(pose, style)
+    got = fast_deform(model, pose, style, chunk=128)
+    assert got.shape == want.shape == (3, 300, 3) and got.dtype == want.dtype
+    torch.testing.assert_close(got, want, atol=1e-10, rtol=0)
+    assert (got - pose[..., :3]).abs().max() > 1e-3  # the offsets are not trivially zero
+
+
+@pytest.mark.parametrize("preset", ["tiny", "small"])
+@pytest.mark.parametrize("normals", [False, True])
+def test_float32_rounding_is_no_worse_than_deforms(preset, normals):
+    exact = perturbed(preset, normals)  # float64: the truth for float32 to round from
+    model = copy.deepcopy(exact).float()
+    pose, identity = inputs(exact, 2, 3000)
+    with torch.no_grad():
+        truth = exact.deform(pose, exact.style(identity))
+        style = model.style(identity.float())
+        reference_error = (model.deform(pose.float(), style) - truth).abs().max()
+    error = (fast_deform(model, pose.float(), style) - truth).abs().max()
+    assert error <= 2 * reference_error + 1e-7
+
+
+def test_shipped_model_matches_within_1e5_m():
+    from sst_core.transfer import load_pretrained
+
+    model = load_pretrained()
+    pose, identity = inputs(model, 2, 4000, dtype=torch.float32)
+    with torch.no_grad():
+        style = model.style(identity)
+        want = model.deform(pose, style)
+    assert (fast_deform(model, pose, style) - want).abs().max() < 1e-5
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 64, 300, 10_000])
+def test_chunk_size_does_not_change_the_result(chunk):
+    model = perturbed("tiny", False)
+    pose, identity = inputs(model, 2, 300)
+    style = model.style(identity)
+    want = fast_deform(model, pose, style, chunk=300)
+    torch.testing.assert_close(
+        fast_deform(model, pose, style, chunk=chunk), want, atol=1e-12, rtol=0
+    )
+
+
+@pytest.mark.parametrize("n_verts", [2, 5])  # 1 vertex: InstanceNorm1d itself refuses
+def test_few_vertices(n_verts):
+    model = perturbed("tiny", True)
+    pose, identity = inputs(model, 2, n_verts)
+    with torch.no_grad():
+        style = model.style(identity)
+        want = model.deform(pose, style)
+    torch.testing.assert_close(fast_deform(model, pose, style, chunk=2), want, atol=1e-10, rtol=0)
+
+
+def naive_moments(y: torch.Tensor) -> tuple:
+    """Per-row mean and biased variance of ``y (C, V)``, one row and one value at a time."""
+    means, variances = [], []
+    for row in y.double().tolist():
+        mean = sum(row) / len(row)
+        means.append(mean)
+        variances.append(sum((v - mean) ** 2 for v in row) / len(row))
+    return torch.tensor(means, dtype=torch.float64), torch.tensor(variances, dtype=torch.float64)
+
+
+def moments_of(y: torch.Tensor, chunk: int, twice: bool) -> tuple:
+    """``_Moments`` of ``y (C, V)`` written chunk by chunk through an identity product."""
+    c, n = y.shape
+    starts = range(0, n, chunk)
+    moments = _Moments(c, len(starts), y)
+    stored = torch.empty_like(y)
+    eye = torch.eye(c, dtype=y.dtype)
+    for k, start in enumerate(starts):
+        sl = slice(start, start + chunk)
+        moments.product(eye, y[:, sl], stored[:, sl], k)
+    rate, offset = moments.coefficients(1e-5, twice=twice)
+    return stored * rate + offset, rate  # IN(y) (or IN(IN(y))), (C, V); (C, 1)
+
+
+def test_chunked_moments_match_a_naive_loop_despite_a_large_mean():
+    torch.manual_seed(2)
+    # float32 rows whose mean is up to 1e4 times their spread: E[y^2] - E[y]^2 would cancel
+    spread = torch.tensor([[1.0], [0.1], [3.0], [0.0]], dtype=torch.float64)
+    y = (1000.0 + torch.randn(4, 3000, dtype=torch.float64) * spread).float()
+    normalised, rate = moments_of(y, 700, twice=False)
+    mean, var = naive_moments(y)
+    want = (y.double() - mean[:, None]) * torch.rsqrt(var[:, None] + 1e-5)
+    torch.testing.assert_close(rate[:, 0].double(), torch.rsqrt(var + 1e-5), rtol=1e-4, atol=0)
+    torch.testing.assert_close(normalised.double(), want, atol=1e-4, rtol=0)
+
+
+def test_twice_is_instance_norm_applied_twice():
+    torch.manual_seed(3)
+    spread = torch.tensor([[1.0], [1e-3], [0.0], [5.0], [1e-2]], dtype=torch.float64)
+    y = 2.0 + torch.randn(5, 200, dtype=torch.float64) * spread
+    norm = nn.InstanceNorm1d(5)
+    for chunk in (200, 64):
+        normalised, _ = moments_of(y, chunk, twice=True)
+        torch.testing.assert_close(normalised, norm(norm(y[None]))[0], atol=1e-9, rtol=0)
+
+
+def test_does_not_touch_the_model_or_record_gradients():
+    model = perturbed("tiny", False, dtype=torch.float32)
+    before = copy.deepcopy(model.state_dict())
+    pose, identity = inputs(model, 1, 50, dtype=torch.float32)
+    pose.requires_grad_(True)
+    out = fast_deform(model, pose, model.style(identity))
+    assert not out.requires_grad
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, before[k])
+
+
+def test_bad_arguments_raise():
+    model = perturbed("tiny", False)
+    pose, identity = inputs(model, 1, 10)
+    style = model.style(identity)
+    with pytest.raises(ValueError, match=r"\(B, V, 3\)"):
+        fast_deform(model, pose[..., :2], style)
+    with pytest.raises(ValueError, match="chunk"):
+        fast_deform(model, pose, style, chunk=0)
+
+
+def test_docstring_examples_run():
+    assert doctest.testmod(sst_core.inference).failed == 0
