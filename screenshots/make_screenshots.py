@@ -7,12 +7,18 @@ Run from the repository root (the demo example and the shipped model; a few minu
 
 Writes
 
-- ``viewer_figure.png``: the comparison figure of ``sst-view --offscreen --out`` (rows are
-  frames 0, 30 and 59 of the demo, columns the panels, with the colour bar);
-- ``viewer_heatmap.png``: a close-up of the error heatmap with a clicked vertex;
+- ``viewer_figure.png``: the comparison figure of ``sst-view --out`` on a *detailed*
+  identity (``detail_skirt``: skirt and long hair, unseen garments) in the demo's
+  held-out motion (rows are frames 0, 30 and 59, columns the panels, with the colour bar);
+- ``viewer_methods.png``: two methods side by side with the error timeline
+  (``sst-view ... --output copy=SEQ_DIR --timeline --out``: the shipped model against
+  copying the input, the floor any method must beat);
+- ``viewer_heatmap.png``: a close-up of the error heatmap of that detailed identity, with
+  the garment vertex of largest error clicked;
 - ``viewer_turntable.gif``: a small turntable of frame 30;
-- ``viewer_desktop.png``: the desktop window as it appears on a virtual X server (Xvfb,
-  driven with xdotool key presses; skipped with a message when either is missing);
+- ``viewer_desktop.png``: the desktop window (two methods, the timeline) as it appears on
+  a virtual X server (Xvfb, driven with xdotool key presses and a click on the timeline;
+  skipped with a message when either is missing);
 - ``motions_contact_sheet.png``: :func:`sst_viewer.contact_sheet.render_contact_sheet`,
   where that module exists.
 """
@@ -32,47 +38,86 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from sst_viewer import export, state
-from sst_viewer.app import load_model
+from sst_viewer import app, export, state
 from sst_viewer.config import ViewerConfig
-from sst_viewer.loader import ViewerData, load_inputs, model_transfer_fn, run_transfer
-from sst_viewer.scene import HEATMAP, Explorer
+from sst_viewer.layout import PANEL_SIZE, STRIP_HEIGHT
+from sst_viewer.methods import DEFAULT_NAME, MethodSpec
+from sst_viewer.scene import Explorer
+from sst_viewer.timeline import x_of
 
 
-def demo_data(checkpoint) -> tuple:
-    """The demo's inputs, the model's output (cached) and the demo paths."""
+DETAIL_TARGET = "detail_skirt"  # its garments face the camera
+
+
+def detail_example():
+    """The demo's source and motion onto :data:`DETAIL_TARGET`, exported once and cached."""
+    from sst_core.demo import DEMO, DemoPaths, demo_cache_dir, export_example
+
+    root = demo_cache_dir().parent / "screenshots" / f"{DETAIL_TARGET}-{DEMO['frames']}"
+    paths = DemoPaths.of(root)
+    if paths.identity.exists() and paths.gt.is_dir():
+        return paths
+    return export_example(root, DEMO["source"], DEMO["motion"], DETAIL_TARGET,
+                          frames=DEMO["frames"], force=True)  # fmt: skip
+
+
+def demo_data(checkpoint, copy: bool = False, detail: bool = False) -> tuple:
+    """The demo's lazy data (shipped model, or ``checkpoint``; ``copy``: and copy-the-input).
+
+    ``detail``: the detailed identity's example instead of the demo's.
+    """
     from sst_core.demo import ensure_demo
 
-    paths = ensure_demo()
-    inputs = load_inputs(paths.identity, paths.seq, paths.gt)
-    model = load_model(checkpoint)
-    output = run_transfer(inputs, model_transfer_fn(model, inputs.faces), model.fingerprint)
-    return ViewerData.from_inputs(inputs, output), paths
+    paths = detail_example() if detail else ensure_demo()
+    methods = [MethodSpec(DEFAULT_NAME, checkpoint=checkpoint)]
+    if copy:
+        methods.append(MethodSpec("copy", folder=paths.seq))
+    return app.load_data(paths.identity, paths.seq, paths.gt, methods=methods), paths
 
 
-def figure_and_turntable(data: ViewerData, out: Path) -> None:
-    """The comparison figure and a small turntable GIF."""
-    ex = Explorer(data, ViewerConfig(window_size=(1600, 400)), off_screen=True)
-    last = data.n_frames - 1
-    export.save_figure(ex, sorted({0, data.n_frames // 2, last}), out / "viewer_figure.png",
-                       force=True)
+def figure_and_turntable(checkpoint, out: Path) -> None:
+    """The comparison figure, the two-method figure and a small turntable GIF."""
+    detail, _ = demo_data(checkpoint, detail=True)
+    n = detail.n_frames
+    frames = sorted({0, n // 2, n - 1})
+    detail.ensure(frames)
+    ex = Explorer(detail, ViewerConfig(window_size=(1600, 400)), off_screen=True)
+    export.save_figure(ex, frames, out / "viewer_figure.png", force=True)
     ex.close()
+    data, _ = demo_data(checkpoint)
+    data.ensure([n // 2])
     small = Explorer(data, ViewerConfig(window_size=(800, 200)), off_screen=True)
-    small.apply(lambda s: state.seek(s, data.n_frames // 2))
+    small.apply(lambda s: state.seek(s, n // 2))
     export.export_video(small, out / "viewer_turntable.gif", turntable=True, n_frames=36,
                         fps=12, force=True)
     small.close()
+    two, _ = demo_data(checkpoint, copy=True)
+    two.ensure(range(n))  # the timeline of every frame
+    ex = Explorer(two, ViewerConfig(window_size=(1600, 860), timeline=True), off_screen=True)
+    export.save_figure(ex, [0, n // 2], out / "viewer_methods.png", force=True)
+    ex.close()
 
 
-def heatmap_closeup(data: ViewerData, out: Path) -> None:
-    """The heatmap panel at twice the size, with the vertex of largest error picked."""
-    ex = Explorer(data, ViewerConfig(window_size=(2000, 800)), off_screen=True)
+def heatmap_closeup(checkpoint, out: Path) -> None:
+    """The detailed identity's heatmap at twice the size, its worst garment vertex picked."""
+    from sst_core.body import get_body
+    from sst_core.identities import DETAIL_IDENTITIES
+
+    data, _ = demo_data(checkpoint, detail=True)
     frame = data.n_frames // 2
+    data.ensure([frame])
+    body = get_body("notoes")
+    (ident,) = [i for i in DETAIL_IDENTITIES if i.name == DETAIL_TARGET]
+    bare = type(ident)(ident.name, ident.phenotype, ident.local_changes)
+    garment = (body.rest_shape([ident]).vertices - body.rest_shape([bare]).vertices)[0]
+    on_garment = garment.norm(dim=-1).numpy() > 0.005  # (V,), the detail metric's rule
+    error = np.where(on_garment, data.methods[0].dist.get(frame), -1.0)
+    ex = Explorer(data, ViewerConfig(window_size=(2000, 800)), off_screen=True)
     ex.apply(lambda s: state.seek(s, frame))
-    ex.select(HEATMAP, int(np.argmax(ex.heatmap.values_mm[frame])))
+    ex.select(f"heatmap:{DEFAULT_NAME}", int(np.argmax(error)))
     image = ex.image()
     ex.close()
-    width = image.shape[1] // len(ex.panels)
+    width = image.shape[1] // 5
     iio.imwrite(out / "viewer_heatmap.png", image[:, -width:])
 
 
@@ -84,7 +129,7 @@ def desktop(paths, checkpoint, out: Path) -> None:
         return
     import imageio_ffmpeg
 
-    width, height = 1600, 400
+    width, height = 1600, 940
     read, write = os.pipe()
     server = subprocess.Popen(
         ["Xvfb", "-displayfd", str(write), "-screen", "0", f"{width}x{height}x24",
@@ -96,7 +141,8 @@ def desktop(paths, checkpoint, out: Path) -> None:
     env = dict(os.environ, DISPLAY=display)
     env.pop("VTK_DEFAULT_OPENGL_WINDOW", None)
     args = [str(paths.identity), str(paths.seq), "--gt", str(paths.gt), "--size",
-            f"{width}x{height}"] + (["--checkpoint", str(checkpoint)] if checkpoint else [])
+            f"{width}x{height}", "--output", f"copy={paths.seq}"] + (
+        ["--checkpoint", str(checkpoint)] if checkpoint else [])
     viewer = subprocess.Popen(
         [sys.executable, "-c", "import sys; from sst_viewer.cli import main; sys.exit(main())",
          *args], env=env,
@@ -112,9 +158,14 @@ def desktop(paths, checkpoint, out: Path) -> None:
             time.sleep(0.2)
         wid = xdotool("search", "--name", "sst-view").split()[0]
         xdotool("windowfocus", "--sync", wid)
-        xdotool("mousemove", str(width - 1), str(height - 1))  # the cursor out of the way
-        xdotool("key", "--delay", "80", *["Right"] * 30, "h")
-        time.sleep(1.5)
+        time.sleep(20)  # the worker fills in the timeline meanwhile
+        # a click on the timeline at frame 30 jumps there
+        strip = height * STRIP_HEIGHT / (2 * PANEL_SIZE[1] + STRIP_HEIGHT)
+        xdotool("mousemove", "--window", wid, str(round(float(x_of(30, 60)) * width)),
+                str(round(height - strip / 2)))
+        xdotool("click", "1")
+        xdotool("mousemove", str(width - 1), "0")  # the cursor out of the way
+        time.sleep(2.5)
         with tempfile.TemporaryDirectory() as tmp:
             grab = Path(tmp) / "screen.png"
             subprocess.run(
@@ -138,10 +189,11 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent)
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    data, paths = demo_data(args.checkpoint)
-    figure_and_turntable(data, args.out)
-    heatmap_closeup(data, args.out)
-    desktop(paths, args.checkpoint, args.out)
+    from sst_core.demo import ensure_demo
+
+    figure_and_turntable(args.checkpoint, args.out)
+    heatmap_closeup(args.checkpoint, args.out)
+    desktop(ensure_demo(), args.checkpoint, args.out)
     if importlib.util.find_spec("sst_viewer.contact_sheet") is not None:
         from sst_viewer.contact_sheet import render_contact_sheet
 

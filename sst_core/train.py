@@ -4,10 +4,16 @@ Read top to bottom: config, the batch (a random vertex subset of whole-mesh trip
 the losses, one step, validation, checkpoints, the loop. Multi-process data parallel runs
 under ``torchrun --nproc_per_node N`` (gloo on the CPU, NCCL on CUDA).
 
-Loss units: reconstruction and distance terms are measured in centimetres squared, so
-that with the paper's weights (2.0, 2.0) they keep the balance they had in the authors'
-code (a sum of squares in metres over SMPL's 6,890 vertices is close to a mean in cm²);
-the edge term is a ratio and the adversarial terms are BCE.
+Loss units: reconstruction and distance terms are measured in centimetres squared. For
+reconstruction this keeps, with the paper's weight 2.0, the balance it had in the
+authors' code (a sum of squares in metres over SMPL's 6,890 vertices is close to a mean
+in cm²). It does *not* for the distance term: the authors' is a mean over vertex pairs
+in square metres, so here it weighs about 10⁴ times more against the others than there
+(a departure, listed in the README's Table 1). The edge term is a ratio and the
+adversarial terms are BCE.
+
+Every batch is in canonical frames (:mod:`sst_core.frames`), computed on whole meshes
+before a vertex subset is cut, so training sees what inference sees.
 """
 
 from __future__ import annotations
