@@ -8,7 +8,11 @@ an image, two ways, one after the other in this process:
   (``mesh.points[:] = ...``) and new scalars into the heatmap;
 - ``re-add``: every moving panel's actor removed and a new mesh added for each frame.
 
-Then the time to export a 120-frame turntable MP4 of one frame.  The data is the demo's
+Then the time to export a 120-frame turntable MP4 of one frame, and the off-screen
+frame-0 figure (``sst-view ... --out f.png --frames 0`` through :func:`sst_viewer.app.open_viewer`,
+shipped model, empty cache) of a 240-frame sequence against an 8-frame one, measured
+round-robin in this process: frames are transferred only when drawn, so the two should
+take about as long.  The data is the demo's
 (``sst_core.demo.ensure_demo``) or, with ``--sample``, a 12,272-vertex walk exported
 here; the "output" is the ground truth plus a smooth 20 mm field (rendering speed does
 not depend on the values)::
@@ -27,11 +31,12 @@ import numpy as np
 import pyvista as pv
 from harness import Row, machine, measure, table
 
-from sst_viewer import export, state
+from sst_viewer import app, export, state
 from sst_viewer.config import ViewerConfig
 from sst_viewer.heatmap import ABOVE_COLOR, CMAP
 from sst_viewer.loader import ViewerData, load_inputs
-from sst_viewer.scene import HEATMAP, Explorer
+from sst_viewer.panels import COLORS
+from sst_viewer.scene import Explorer
 
 
 def load(sample: bool) -> ViewerData:
@@ -44,7 +49,10 @@ def load(sample: bool) -> ViewerData:
     else:
         paths = ensure_demo()
     inputs = load_inputs(paths.identity, paths.seq, paths.gt)
-    return ViewerData.from_inputs(inputs, inputs.gt + 0.02 * np.sin(9.0 * inputs.gt))
+    everything = list(range(inputs.n_frames))
+    gt = inputs.gt.take(everything)
+    return ViewerData.from_arrays(inputs.identity, inputs.poses.take(everything),
+                                  {"sst": gt + 0.02 * np.sin(9.0 * gt)}, gt, inputs.faces)
 
 
 def in_place(explorer: Explorer, frames: int):
@@ -58,28 +66,28 @@ def in_place(explorer: Explorer, frames: int):
 
 def re_add(explorer: Explorer, frames: int):
     """The naive loop: remove and re-add each moving panel's mesh every frame."""
-    faces = explorer.meshes["output"].faces
+    faces = explorer.meshes["output:sst"].faces
     plotter = explorer.plotter
 
     def run():
         for t in range(frames):
             t %= explorer.state.n_frames
-            for col, panel in enumerate(explorer.panels):
-                if len(panel.frames) == 1:
+            for panel in explorer.panels:
+                if panel.static:
                     continue
-                plotter.subplot(0, col)
+                plotter.subplot(*explorer.layout.cells[panel.key])
                 plotter.remove_actor(explorer.actors[panel.key], render=False)
-                mesh = pv.PolyData(panel.frames[t] + explorer._shift[t], faces)
-                if panel.key == HEATMAP:
-                    mesh["distance_mm"] = explorer.heatmap.values_mm[t]
+                mesh = pv.PolyData(panel.verts.get(t) + explorer.shift(t), faces)
+                if panel.dist is not None:
+                    mesh["distance_mm"] = panel.dist.get(t)
                     actor = plotter.add_mesh(
-                        mesh, scalars="distance_mm", cmap=CMAP, clim=(0, explorer.heatmap.clim),
+                        mesh, scalars="distance_mm", cmap=CMAP, clim=(0, explorer.clim),
                         above_color=ABOVE_COLOR, show_scalar_bar=False, smooth_shading=True,
                         reset_camera=False, render=False,
                     )
                 else:
                     actor = plotter.add_mesh(
-                        mesh, color=panel.color, smooth_shading=True, reset_camera=False,
+                        mesh, color=COLORS[panel.kind], smooth_shading=True, reset_camera=False,
                         render=False,
                     )
                 explorer.actors[panel.key] = actor
@@ -88,12 +96,45 @@ def re_add(explorer: Explorer, frames: int):
     return run
 
 
+def frame0_figures(root: Path, lengths: tuple, repeats: int) -> dict:
+    """Seconds for the off-screen frame-0 figure of each sequence length, round-robin."""
+    import shutil
+
+    from harness import measure_interleaved
+
+    from sst_core.demo import DemoPaths, export_example
+
+    clip = export_example(root / "walk", "train_03", "walk", "val_heavy")
+    names = sorted(p.name for p in clip.seq.iterdir())
+    runs = {}
+    for n in lengths:
+        # the walk cycled to n frames: no clip is 240 frames long
+        paths = DemoPaths.of(root / f"walk{n}")
+        for part in ("seq", "gt"):
+            (paths.root / part).mkdir(parents=True)
+            for t in range(n):
+                shutil.copy(getattr(clip, part) / names[t % len(names)],
+                            paths.root / part / f"frame_{t:04d}.ply")
+        shutil.copy(clip.identity, paths.identity)
+        count = len(list(paths.seq.iterdir()))
+
+        def run(paths=paths, n=n):
+            with tempfile.TemporaryDirectory() as tmp:  # an empty cache every time
+                app.open_viewer(paths.identity, paths.seq, paths.gt, cache_dir=tmp,
+                                outputs=app.Outputs(figure=Path(tmp) / "f.png", frames="0"),
+                                config=ViewerConfig(window_size=(1600, 400)))
+
+        runs[f"{count} frames"] = run
+    return measure_interleaved(runs, warmup=1, repeats=repeats)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--turntable-frames", type=int, default=120)
     parser.add_argument("--sample", action="store_true", help="an exported walk, not the demo")
+    parser.add_argument("--long", type=int, default=240, help="frames of the long sequence")
     args = parser.parse_args()
 
     data = load(args.sample)
@@ -120,6 +161,12 @@ def main() -> None:
     print(f"turntable export: {written.n_frames} frames {written.size[0]}x{written.size[1]} "
           f"MP4 in {seconds:.1f} s ({written.n_frames / seconds:.1f} frames/s, decode check "
           "included)")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        seconds = frame0_figures(Path(tmp), (8, args.long), args.repeats)
+    (short, s_short), (long, s_long) = seconds.items()
+    print(f"off-screen frame-0 figure, shipped model, empty cache: {short} {s_short:.2f} s, "
+          f"{long} {s_long:.2f} s; {long} / {short}: {s_long / s_short:.2f}x (target <= 1.5x)")
 
 
 if __name__ == "__main__":

@@ -19,6 +19,9 @@ Writes
 - ``viewer_desktop.png``: the desktop window (two methods, the timeline) as it appears on
   a virtual X server (Xvfb, driven with xdotool key presses and a click on the timeline;
   skipped with a message when either is missing);
+- ``explore_sweep.png`` (and its ``explore_sweep.csv``): ``sst-view --sweep
+  weight=0,0.25,0.5,0.75,1 --frames 30 --out``, the real command line: one row per weight
+  of the demo's target, one shared colour range;
 - ``motions_contact_sheet.png``: :func:`sst_viewer.contact_sheet.render_contact_sheet`,
   where that module exists.
 """
@@ -44,7 +47,6 @@ from sst_viewer.layout import PANEL_SIZE, STRIP_HEIGHT
 from sst_viewer.methods import DEFAULT_NAME, MethodSpec
 from sst_viewer.scene import Explorer
 from sst_viewer.timeline import x_of
-
 
 DETAIL_TARGET = "detail_skirt"  # its garments face the camera
 
@@ -182,6 +184,18 @@ def desktop(paths, checkpoint, out: Path) -> None:
         server.terminate()
 
 
+def explore_sweep(checkpoint, out: Path) -> None:
+    """The phenotype sweep figure, through the command line itself."""
+    from sst_viewer.cli import main as sst_view
+
+    argv = ["--sweep", "weight=0,0.25,0.5,0.75,1", "--frames", "30", "--out",
+            str(out / "explore_sweep.png"), "--size", "1280x320", "--force"]
+    if checkpoint is not None:
+        argv += ["--checkpoint", str(checkpoint)]
+    if sst_view(argv) != 0:
+        raise SystemExit("sst-view --sweep failed")
+
+
 def main() -> None:
     """Parse the options and write every screenshot."""
     parser = argparse.ArgumentParser(description="Regenerate the screenshots.")
@@ -194,6 +208,7 @@ def main() -> None:
     figure_and_turntable(args.checkpoint, args.out)
     heatmap_closeup(args.checkpoint, args.out)
     desktop(ensure_demo(), args.checkpoint, args.out)
+    explore_sweep(args.checkpoint, args.out)
     if importlib.util.find_spec("sst_viewer.contact_sheet") is not None:
         from sst_viewer.contact_sheet import render_contact_sheet
 

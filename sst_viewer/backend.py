@@ -21,19 +21,25 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def prepare(off_screen: bool) -> None:
+def prepare(off_screen: bool, force: bool = False) -> None:
     """Choose the render window for the plotters made after this call.
 
     Parameters
     ----------
     off_screen : bool
         Render into an image rather than a window.
+    force : bool
+        Render through EGL even where a display is set (``--offscreen``): nothing talks
+        to the X server, e.g. over a slow forwarded display.
 
     Raises
     ------
     NoDisplayError
         If a window is asked for and there is no display.
     """
+    if off_screen and force:
+        os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkEGLRenderWindow"
+        return
     if has_display():
         return
     if not off_screen:

@@ -10,12 +10,17 @@ import argparse
 import re
 from pathlib import Path
 
+from sst_core.body import PHENOTYPE_KEYS
 from sst_core.cli.common import run
-from sst_viewer import app
+from sst_core.demo import DEMO
+from sst_viewer import app, explore
 from sst_viewer.backend import NoDisplayError
 from sst_viewer.config import ViewerConfig
+from sst_viewer.explore import GARMENT_CHOICES
 from sst_viewer.export import TURNTABLE_FRAMES
-from sst_viewer.keys import help_text
+from sst_viewer.keys import EXPLORE_BINDINGS, help_text
+from sst_viewer.methods import DEFAULT_NAME, MethodSpec
+from sst_viewer.sweep import Sweep
 
 PROG = "sst-view"
 
@@ -41,34 +46,80 @@ def parser() -> argparse.ArgumentParser:
     """The argument parser (also documents the keys)."""
     p = argparse.ArgumentParser(
         prog=PROG,
-        description="Explore a shape-style transfer: identity | input pose | output | "
-        "ground truth | per-vertex error, side by side, with playback.",
-        epilog="keys in the window:\n" + help_text(),
+        description="Explore a shape-style transfer: identity | input pose | ground truth | "
+        "each method's output and per-vertex error, side by side, with playback and an "
+        "error timeline.",
+        epilog=f"keys in the window (the {len(EXPLORE_BINDINGS)} after h with --explore):\n"
+        + help_text(extra=EXPLORE_BINDINGS),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("identity", nargs="?", type=Path, help="identity mesh file")
     p.add_argument("seq_dir", nargs="?", type=Path, help="folder of posed frames, one mesh each")
     p.add_argument("--gt", type=Path, help="folder of ground-truth frames (heatmap = error)")
-    p.add_argument("--checkpoint", type=Path, help="model checkpoint (default: the shipped one)")
-    p.add_argument("--clim", type=_positive(float), help="heatmap range top in mm "
-                   "(default: 99th percentile over the sequence, rounded up)")
+    p.add_argument("--checkpoint", type=Path, help="model checkpoint (default: the shipped "
+                   "one); the same as --method sst=CHECKPOINT")
+    p.add_argument("--method", action="append", default=[], metavar="NAME=CHECKPOINT",
+                   help="a model to compare (repeatable); each gets an output and an error "
+                   "panel")
+    p.add_argument("--output", action="append", default=[], metavar="NAME=DIR",
+                   help="meshes another tool produced, same file names as SEQ_DIR "
+                   "(repeatable)")
+    p.add_argument("--clim", type=_positive(float), help="colour range top in mm, shared by "
+                   "every method (default: 95th percentile of the per-vertex error over the "
+                   "computed frames, rounded up to a multiple of 5 mm, 50 above 100)")
     p.add_argument("--fps", type=_positive(int), default=30, help="playback rate (default 30)")
     p.add_argument("--demo", action="store_true", help="the embedded example, built once")
-    p.add_argument("--offscreen", action="store_true", help="write files instead of a window")
+    p.add_argument("--offscreen", action="store_true", help="render the files through EGL "
+                   "without touching the display, even where DISPLAY is set (needs --out, "
+                   "--turntable or --video; those alone already open no window)")
     p.add_argument("--out", type=Path, help="comparison figure (.png); rows are --frames")
     p.add_argument("--frames", help="figure frames, e.g. 0,30,60 (default first,middle,last)")
     p.add_argument("--turntable", type=Path, help="orbit of --frame to .mp4 or .gif")
     p.add_argument("--turntable-frames", type=_positive(int), default=TURNTABLE_FRAMES)
     p.add_argument("--frame", type=int, help="current frame for --turntable (default middle)")
+    p.add_argument("--timeline", action="store_true", help="add the error timeline to the "
+                   "figure and videos (the window always has it)")
     p.add_argument("--video", type=Path, help="the whole playback to .mp4 or .gif")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
-    p.add_argument("--size", type=_size, default=(1600, 400), help="WIDTHxHEIGHT (1600x400)")
+    p.add_argument("--size", type=_size, help="WIDTHxHEIGHT of the whole grid (default "
+                   "320x400 per panel, plus 140 rows for the timeline)")
     p.add_argument("--no-follow", action="store_true", help="keep world coordinates "
                    "(default: every body centred in its panel)")
     p.add_argument("--screenshot-dir", default=".", help="where the g key saves images")
-    p.add_argument("--cache-dir", type=Path, help="model-output cache (default ~/.cache/sst)")
+    p.add_argument("--cache-dir", type=Path, help="model-output cache, one file per frame "
+                   "(default $SST_CACHE/viewer, else ~/.cache/sst/viewer)")
     p.add_argument("--batch-size", type=_positive(int), default=8)
+    g = p.add_argument_group("live shape exploration (--explore; each option below implies it)")
+    g.add_argument("--explore", action="store_true", help="the identity is an anny body: a "
+                   "slider per phenotype parameter, garment, source body and motion keys; "
+                   "ground truth follows (default source and motion: the demo's)")
+    g.add_argument("--phenotype", metavar="KEY=V,...", help="start phenotype, values in [0, 1], "
+                   f"keys {', '.join(PHENOTYPE_KEYS)} (default: the demo target's)")
+    g.add_argument("--garment", help=f"start garment: {', '.join(GARMENT_CHOICES)}")
+    g.add_argument("--source", help=f"source body, a corpus identity (default {DEMO['source']})")
+    g.add_argument("--motion", help=f"motion of the library (default {DEMO['motion']})")
+    g.add_argument("--sweep", metavar="KEY=V1,V2,...", help="with --out FIGURE.png: one row per "
+                   "value of one parameter at --frames F (one frame, default the middle), "
+                   "shared colour range; RMSE printed and written to FIGURE.csv")
     return p
+
+
+def _explore(p, args, config: ViewerConfig, outputs: app.Outputs) -> None:
+    if args.identity or args.seq_dir or args.gt or args.method or args.output:
+        p.error("--explore builds its own identity and frames: no IDENTITY, SEQ_DIR, --gt, "
+                "--method or --output")
+    if args.sweep and (args.out is None or args.turntable or args.video):
+        p.error("--sweep writes a figure: add --out FIGURE.png (no --turntable or --video)")
+    if args.frames and args.out is None:
+        p.error("--frames is for the figure: add --out FIGURE.png")
+    phenotype = explore.parse_phenotype(args.phenotype) if args.phenotype else None
+    shape = explore.Shape.start(phenotype, args.garment or explore.NO_GARMENT)
+    spec = explore.ExploreSpec(args.source or DEMO["source"], args.motion or DEMO["motion"],
+                               shape)
+    sweep = Sweep.parse(args.sweep) if args.sweep else None
+    app.open_explorer(spec, checkpoint=args.checkpoint, sweep=sweep, config=config,
+                      outputs=outputs, batch_size=args.batch_size,
+                      force_offscreen=args.offscreen)
 
 
 def _main(argv) -> int:
@@ -89,10 +140,14 @@ def _main(argv) -> int:
         fps=args.fps,
         follow=not args.no_follow,
         screenshot_dir=args.screenshot_dir,
+        timeline=args.timeline,
     )
+    if args.explore or any((args.phenotype, args.garment, args.source, args.motion, args.sweep)):
+        _explore(p, args, config, outputs)
+        return 0
     if args.demo:
-        if args.identity or args.seq_dir or outputs.any:
-            p.error("--demo takes no inputs or outputs of its own")
+        if args.identity or args.seq_dir or outputs.any or args.method or args.output:
+            p.error("--demo takes no inputs, methods or outputs of its own")
         app.run_demo(config=config, force=args.force, cache_dir=args.cache_dir)
         return 0
     if args.identity is None or args.seq_dir is None:
@@ -101,11 +156,17 @@ def _main(argv) -> int:
         p.error("--offscreen needs --out, --turntable or --video")
     if args.frames and args.out is None:
         p.error("--frames is for the figure: add --out FIGURE.png")
+    methods = [MethodSpec(DEFAULT_NAME, checkpoint=args.checkpoint)] if args.checkpoint else []
+    methods += [MethodSpec.parse(m, "checkpoint") for m in args.method]
+    if not methods:
+        methods = [MethodSpec(DEFAULT_NAME)]  # the shipped model
+    methods += [MethodSpec.parse(m, "folder") for m in args.output]
     app.open_viewer(
         args.identity,
         args.seq_dir,
         args.gt,
-        checkpoint=args.checkpoint,
+        methods=methods,
+        force_offscreen=args.offscreen,
         config=config,
         outputs=outputs,
         cache_dir=args.cache_dir,

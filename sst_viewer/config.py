@@ -11,12 +11,15 @@ class ViewerConfig:
 
     Attributes
     ----------
-    window_size : tuple of int
-        Window (or off-screen image) size in pixels, ``(width, height)`` for the whole row
-        of panels.
+    window_size : tuple of int or None
+        Window (or off-screen image) size in pixels, ``(width, height)`` for the whole
+        grid; ``None``: 320 x 400 per panel plus the timeline strip
+        (:meth:`sst_viewer.layout.Layout.default_size`).
     clim : float or None
-        Top of the heatmap's colour range in mm; ``None``: the sequence's default (see
-        :func:`sst_viewer.heatmap.default_clim`).
+        Top of the shared colour range in mm; ``None``: the default rule over the frames
+        computed so far (see :func:`sst_viewer.heatmap.default_clim`).
+    timeline : bool
+        Show the error timeline across the bottom (the window always does).
     fps : int
         Playback rate.
     loop : bool
@@ -30,8 +33,9 @@ class ViewerConfig:
         Where the screenshot key (g) writes ``sst-view_frame_NNNN.png``.
     """
 
-    window_size: tuple = (1600, 400)
+    window_size: tuple | None = None
     clim: float | None = None
+    timeline: bool = False
     fps: int = 30
     loop: bool = True
     follow: bool = True

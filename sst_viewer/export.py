@@ -17,8 +17,8 @@ import imageio.v3 as iio
 import numpy as np
 from tqdm import tqdm
 
+from sst_core.atomic import atomic_path
 from sst_core.errors import InputError
-from sst_core.io import atomic_path
 from sst_viewer import state as playback
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -79,7 +79,9 @@ def parse_frames(text: str, n_frames: int) -> list:
 
 
 def save_figure(explorer, frames: list, path, *, force: bool = False, progress: bool = True):
-    """A comparison figure: one row per frame, one column per panel, colour bar in each row.
+    """A comparison figure: one row per frame, the panels of each, the timeline once.
+
+    With a timeline strip it is drawn under the last row only (cursor at its frame).
 
     Parameters
     ----------
@@ -108,6 +110,9 @@ def save_figure(explorer, frames: list, path, *, force: bool = False, progress: 
             rows.append(explorer.image())
     finally:
         explorer.set_state(saved)
+    strip = explorer.strip_pixels()
+    if strip:
+        rows = [row[: row.shape[0] - strip] for row in rows[:-1]] + rows[-1:]
     figure = np.concatenate(rows, axis=0)  # (rows * H, W, 3)
     with atomic_path(path, force=force) as part:
         iio.imwrite(part, figure)

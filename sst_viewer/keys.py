@@ -26,16 +26,37 @@ BINDINGS = (
 )
 
 
-def help_text() -> str:
-    """The overlay listing every key, plus the mouse and pyvista's own keys."""
-    lines = [f"{label:>6}  {what}" for _, label, what, _ in BINDINGS]
-    lines += ["click  vertex error and coordinates", "     q  quit"]
-    return "\n".join(lines)
+# ``--explore``: the same keys plus these, whose actions take the explore controls
+# (:class:`sst_viewer.explore_window.ExploreControls`)
+EXPLORE_BINDINGS = (
+    ("n", "n", "next phenotype parameter", lambda c: c.select_next()),
+    ("period", ".", "parameter up 0.1 (a slider)", lambda c: c.step_value(1)),
+    ("comma", ",", "parameter down 0.1", lambda c: c.step_value(-1)),
+    ("x", "x", "next garment", lambda c: c.next_choice("garment")),
+    ("k", "k", "next source body", lambda c: c.next_choice("source")),
+    ("d", "d", "next motion", lambda c: c.next_choice("motion")),
+)
 
 
-def handle_key(explorer, keysym: str) -> bool:
-    """Run the action bound to ``keysym``; ``False`` when nothing is bound to it."""
-    for sym, _, _, action in BINDINGS:
+def help_text(columns: int = 1, extra: tuple = ()) -> str:
+    """The overlay listing every key, plus the mouse and pyvista's own keys.
+
+    ``columns`` side by side, filled top to bottom, so the list fits a short strip;
+    ``extra`` bindings (e.g. :data:`EXPLORE_BINDINGS`) are listed after the others.
+    """
+    lines = [f"{label:>6}  {what}" for _, label, what, _ in (*BINDINGS, *extra)]
+    lines += ["click  vertex error / timeline: jump", "     q  quit"]
+    rows = -(-len(lines) // columns)
+    width = max(len(line) for line in lines) + 3
+    cols = [lines[i * rows : (i + 1) * rows] for i in range(columns)]
+    return "\n".join(
+        "".join(c[r].ljust(width) for c in cols if r < len(c)).rstrip() for r in range(rows)
+    )
+
+
+def handle_key(explorer, keysym: str, bindings: tuple = BINDINGS) -> bool:
+    """Run the action of ``bindings`` bound to ``keysym``; ``False`` when there is none."""
+    for sym, _, _, action in bindings:
         if sym == keysym:
             action(explorer)
             return True

@@ -75,10 +75,43 @@ def test_ground_truth_frame_count_mismatch(capsys, base, sample, tmp_path):
     assert "has 3 frames" in _error(capsys, argv)
 
 
-def test_vertex_count_other_than_the_model(capsys, base, tmp_path):
-    other = _checkpoint(tmp_path / "big.pt", 1229)
-    argv = [*base, "--checkpoint", str(other), "--offscreen", "--out", str(tmp_path / "f.png")]
-    assert "1,229" in _error(capsys, argv) or "1229" in _error(capsys, argv)
+def test_output_folder_with_other_vertex_count(capsys, base, tmp_path, sample):
+    other = tmp_path / "other"
+    other.mkdir()
+    from sst_core.io import read_mesh, write_mesh
+
+    for p in sorted(sample.seq.iterdir()):
+        mesh = read_mesh(p)
+        write_mesh(other / p.name, mesh.vertices[:-5], mesh.faces[mesh.faces.max(1) < 610])
+    argv = [*base, "--output", f"bad={other}", "--out", str(tmp_path / "f.png")]
+    assert "615" in _error(capsys, argv)
+
+
+def test_bad_method_argument(capsys, base, tmp_path):
+    assert "NAME=PATH" in _error(capsys, [*base, "--method", "nopath", "--out",
+                                          str(tmp_path / "f.png")])
+
+
+def test_two_methods_figure_with_timeline(base, sample, tmp_path):
+    fig = tmp_path / "two.png"
+    argv = [*base[:-2], "--gt", str(sample.gt), "--output", f"copy={sample.seq}", "--out",
+            str(fig), "--frames", "0,3", "--timeline", "--size", "500x420"]
+    assert main(argv) == 0
+    import imageio.v3 as iio
+
+    image = iio.imread(fig)
+    assert image.shape[1] == 500 and image.shape[0] > 420  # two rows of frames, one timeline
+
+
+def test_offscreen_flag_forces_egl_even_with_a_display(monkeypatch):
+    from sst_viewer import backend
+
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW", raising=False)
+    backend.prepare(off_screen=True)
+    assert "VTK_DEFAULT_OPENGL_WINDOW" not in __import__("os").environ
+    backend.prepare(off_screen=True, force=True)
+    assert __import__("os").environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkEGLRenderWindow"
 
 
 def test_bad_checkpoint(capsys, base, tmp_path):
@@ -124,7 +157,8 @@ def test_offscreen_figure_and_video_then_cache(base, tmp_path, sample):
     assert main(argv) == 0
     assert fig.stat().st_size > 0 and video.stat().st_size > 0
     assert main([*argv, "--force"]) == 0
-    assert len(list((tmp_path / "cache").glob("transfer-*.npy"))) == 1
+    # one cache entry per frame (the video drew all 6), reused by the second run
+    assert len(list((tmp_path / "cache").glob("transfer-*/*.npy"))) == 6
 
 
 def test_subprocess_bad_input(tmp_path):

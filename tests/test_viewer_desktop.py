@@ -1,4 +1,4 @@
-"""The desktop window under a virtual X server, driven by real key presses.
+"""The desktop window under a virtual X server, driven by real key presses and clicks.
 
 The test starts its own ``Xvfb`` (on a free display, found with ``-displayfd``), opens
 ``sst-view`` on it, sends keys with ``xdotool`` and reads the screenshots the window saves
@@ -22,6 +22,7 @@ from sst_core.model import Generator, ModelConfig
 
 pytestmark = [pytest.mark.desktop, pytest.mark.slow]
 WIDTH, HEIGHT = 640, 192
+TWO_WIDTH, TWO_HEIGHT = 640, 400  # two methods: two rows of panels and the timeline
 
 
 def _need(binary):
@@ -35,7 +36,7 @@ def xvfb():
     _need("xdotool")
     read, write = os.pipe()
     server = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write), "-screen", "0", "800x300x24", "-nolisten", "tcp"],
+        ["Xvfb", "-displayfd", str(write), "-screen", "0", "800x500x24", "-nolisten", "tcp"],
         pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     os.close(write)
@@ -63,7 +64,7 @@ def _wait_for(predicate, timeout, what):
     pytest.fail(f"timed out after {timeout} s waiting for {what}")
 
 
-def test_window_keys_and_screenshots(xvfb, tmp_path):
+def _example(tmp_path):
     sample = export_example(tmp_path / "walk", "train_03", "walk", "val_heavy",
                             topology="notoes_collapse5pc", frames=6)
     config = ModelConfig(encoder=(8, 16, 32), decoder=(32, 16, 8), output_scale=0.05)
@@ -72,24 +73,35 @@ def test_window_keys_and_screenshots(xvfb, tmp_path):
         topology="notoes_collapse5pc", n_vertices=615, step=0, corpus={}, metrics={},
         generator=Generator(config).state_dict(),
     ))
-    shots = tmp_path / "shots"
-    env = dict(os.environ, DISPLAY=xvfb)
+    return sample, checkpoint
+
+
+def _open(display, tmp_path, sample, checkpoint, size, *extra):
+    env = dict(os.environ, DISPLAY=display)
     env.pop("VTK_DEFAULT_OPENGL_WINDOW", None)  # the real X window, not EGL
     code = "import sys; from sst_viewer.cli import main; sys.exit(main())"
     viewer = subprocess.Popen(
         [sys.executable, "-c", code, str(sample.identity), str(sample.seq), "--gt",
          str(sample.gt), "--checkpoint", str(checkpoint), "--cache-dir", str(tmp_path / "c"),
-         "--size", f"{WIDTH}x{HEIGHT}", "--screenshot-dir", str(shots)],
+         "--size", f"{size[0]}x{size[1]}", "--screenshot-dir", str(tmp_path / "shots"), *extra],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
-    try:
-        def window():
-            assert viewer.poll() is None, viewer.stdout.read()
-            found = _xdotool(xvfb, "search", "--name", "sst-view").stdout.split()
-            return found[0] if found else None
 
-        wid = _wait_for(window, 120, "the sst-view window")
-        _xdotool(xvfb, "windowfocus", "--sync", wid)
+    def window():
+        assert viewer.poll() is None, viewer.stdout.read()
+        found = _xdotool(display, "search", "--name", "sst-view").stdout.split()
+        return found[0] if found else None
+
+    wid = _wait_for(window, 120, "the sst-view window")
+    _xdotool(display, "windowfocus", "--sync", wid)
+    return viewer, wid
+
+
+def test_window_keys_and_screenshots(xvfb, tmp_path):
+    sample, checkpoint = _example(tmp_path)
+    shots = tmp_path / "shots"
+    viewer, wid = _open(xvfb, tmp_path, sample, checkpoint, (WIDTH, HEIGHT))
+    try:
 
         def press_and_grab(*keys, expect):
             _xdotool(xvfb, "key", "--delay", "60", *keys, "g")
@@ -114,6 +126,40 @@ def test_window_keys_and_screenshots(xvfb, tmp_path):
         _xdotool(xvfb, "key", "space", "g")
         _wait_for(lambda: set(shots.iterdir()) - before, 30, "a screenshot after playing")
 
+        _xdotool(xvfb, "key", "q")
+        assert viewer.wait(timeout=60) == 0
+    finally:
+        if viewer.poll() is None:
+            viewer.kill()
+            viewer.wait()
+
+
+def test_window_two_methods_and_timeline_click(xvfb, tmp_path):
+    from sst_viewer.layout import PANEL_SIZE, STRIP_HEIGHT
+    from sst_viewer.timeline import x_of
+
+    sample, checkpoint = _example(tmp_path)
+    shots = tmp_path / "shots"
+    viewer, wid = _open(xvfb, tmp_path, sample, checkpoint, (TWO_WIDTH, TWO_HEIGHT),
+                        "--output", f"copy={sample.seq}")
+    try:
+        strip = TWO_HEIGHT * STRIP_HEIGHT / (2 * PANEL_SIZE[1] + STRIP_HEIGHT)
+        x, y = round(float(x_of(4, 6)) * TWO_WIDTH), round(TWO_HEIGHT - strip / 2)
+        time.sleep(2.0)  # the worker fills the other frames meanwhile
+        _xdotool(xvfb, "mousemove", "--window", wid, str(x), str(y))
+        _xdotool(xvfb, "click", "1")
+        _xdotool(xvfb, "key", "g")
+        path = shots / "sst-view_frame_0004.png"  # the click jumped to frame 4
+        _wait_for(path.exists, 30, path.name)
+        time.sleep(0.3)
+        image = iio.imread(path)
+        assert image.shape == (TWO_HEIGHT, TWO_WIDTH, 3)
+        # both methods' error panels (bottom row, last two columns) show a coloured body
+        row = slice(round(TWO_HEIGHT * 0.45), round(TWO_HEIGHT * 0.8))
+        for col in (3, 4):
+            cell = image[row, col * TWO_WIDTH // 5 : (col + 1) * TWO_WIDTH // 5].astype(int)
+            saturation = cell.max(-1) - cell.min(-1)
+            assert (saturation > 60).mean() > 0.01, f"no heatmap in column {col}"
         _xdotool(xvfb, "key", "q")
         assert viewer.wait(timeout=60) == 0
     finally:

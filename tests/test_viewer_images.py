@@ -10,7 +10,6 @@ Regenerate the references (after a deliberate change of the look) with::
     SST_UPDATE_VIEWER_REFS=1 python -m pytest tests/test_viewer_images.py
 """
 
-import dataclasses
 import os
 from pathlib import Path
 
@@ -36,10 +35,8 @@ def _scene_data() -> ViewerData:
     if not path.exists():
         _write_scene_data(path)
     d = np.load(path)
-    return ViewerData(
-        d["identity"], d["poses"], d["output"], d["gt"], d["faces"],
-        tuple(f"frame_{t:04d}.ply" for t in range(len(d["poses"]))),
-    )
+    return ViewerData.from_arrays(d["identity"], d["poses"], {"sst": d["output"]}, d["gt"],
+                                  d["faces"])
 
 
 def _write_scene_data(path: Path) -> None:
@@ -89,13 +86,14 @@ def _compare(name: str, image: np.ndarray) -> None:
         pytest.fail(f"{name}: {detail}; see {FAILED}")
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def data():
     return _scene_data()
 
 
-def _render(data, setup=lambda ex: None):
-    ex = Explorer(data, ViewerConfig(window_size=SIZE, clim=30.0), off_screen=True)
+def _render(data, setup=lambda ex: None, size=SIZE, timeline=False):
+    config = ViewerConfig(window_size=size, clim=30.0, timeline=timeline)
+    ex = Explorer(data, config, off_screen=True)
     try:
         setup(ex)
         return ex.image()
@@ -110,14 +108,29 @@ def test_first_frame(data):
 def test_later_frame_with_pick_and_help(data):
     def setup(ex):
         ex.apply(lambda s: state.seek(s, 2))
-        ex.select("heatmap", int(np.argmin(data.output[2][:, 1])))
+        ex.select("heatmap:sst", int(np.argmin(data.methods[0].verts.data[2][:, 1])))
         ex.toggle_help()
 
-    _compare("explorer_frame2_pick_help", _render(data, setup))
+    _compare("explorer_frame2_pick_help", _render(data, setup, (640, 260), timeline=True))
 
 
-def test_without_ground_truth(data):
-    _compare("explorer_no_gt", _render(dataclasses.replace(data, gt=None)))
+def test_two_methods_with_timeline(data):
+    d = np.load(REFS / "scene_615.npz")
+    two = ViewerData.from_arrays(d["identity"], d["poses"], {"sst": d["output"],
+                                 "copy": d["poses"]}, d["gt"], d["faces"])
+
+    def setup(ex):
+        ex.data.ensure(range(3))
+        ex.apply(lambda s: state.seek(s, 1))
+
+    _compare("explorer_two_methods_timeline", _render(two, setup, (640, 460), timeline=True))
+
+
+def test_without_ground_truth():
+    d = np.load(REFS / "scene_615.npz")
+    no_gt = ViewerData.from_arrays(d["identity"], d["poses"], {"sst": d["output"]}, None,
+                                   d["faces"])
+    _compare("explorer_no_gt", _render(no_gt))
 
 
 def test_orbited_camera(data):

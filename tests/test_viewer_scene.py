@@ -1,25 +1,27 @@
-"""Scene facts off-screen: panels, one camera, heatmap scalars, in-place updates, controls.
+"""Scene facts off-screen: panels, one camera, heatmap scalars, in-place updates, controls,
+methods side by side, the timeline, frames computed only when needed.
 
 The model output here is the ground truth plus a known displacement field, chosen in
 :func:`stand_in_output`, so the heatmap's expected values are known exactly.
 """
 
-import dataclasses
 
 import numpy as np
 import pytest
 
-from sst_core.demo import export_example
+from sst_core.demo import demo_arrays, export_example
 from sst_core.errors import InputError
 from sst_core.io import write_mesh
 from sst_core.metrics import per_vertex_error
-from sst_viewer import export, state
+from sst_viewer import export, heatmap, state
 from sst_viewer.config import ViewerConfig
-from sst_viewer.loader import ViewerData, load_inputs, run_transfer
-from sst_viewer.scene import HEATMAP, Explorer
+from sst_viewer.frames.lazy import LazyFrames
+from sst_viewer.loader import ViewerData, load_inputs
+from sst_viewer.scene import Explorer
 from sst_viewer.window import Controls
 
 SIZE = (480, 160)  # 5 panels of 96 x 160: small renders on 2 cores
+HEATMAP, OUTPUT = "heatmap:sst", "output:sst"
 
 
 def stand_in_output(gt):
@@ -37,9 +39,19 @@ def sample(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def data(sample):
-    inputs = load_inputs(sample.identity, sample.seq, sample.gt)
-    return ViewerData.from_inputs(inputs, stand_in_output(inputs.gt))
+def arrays(sample):
+    return demo_arrays(sample)
+
+
+def _data(arrays, gt=True, **outputs):
+    outputs = outputs or {"sst": stand_in_output(arrays["gt"])}
+    return ViewerData.from_arrays(arrays["identity"], arrays["seq"], outputs,
+                                  arrays["gt"] if gt else None, arrays["faces"])
+
+
+@pytest.fixture
+def data(arrays):
+    return _data(arrays)
 
 
 @pytest.fixture
@@ -50,7 +62,10 @@ def explorer(data):
 
 
 def test_panels_and_one_shared_camera(explorer, data):
-    assert [p.key for p in explorer.panels] == ["identity", "input", "output", "gt", HEATMAP]
+    assert [p.key for p in explorer.panels] == ["identity", "input", "gt", OUTPUT, HEATMAP]
+    assert [explorer.layout.cells[k] for k in ("identity", "input", OUTPUT, "gt", HEATMAP)] == [
+        (0, c) for c in range(5)
+    ]
     renderers = explorer.plotter.renderers
     assert len(renderers) == 5
     cameras = {id(r.GetActiveCamera()) for r in renderers}
@@ -59,47 +74,51 @@ def test_panels_and_one_shared_camera(explorer, data):
     assert all(r.GetActiveCamera() is renderers[0].GetActiveCamera() for r in renderers)
 
 
-def test_without_gt_four_panels_and_displacement(data):
-    no_gt = dataclasses.replace(data, gt=None)
+def test_without_gt_four_panels_and_displacement(arrays):
+    no_gt = _data(arrays, gt=False)
     ex = Explorer(no_gt, ViewerConfig(window_size=(384, 160)), off_screen=True)
     try:
-        assert [p.key for p in ex.panels] == ["identity", "input", "output", HEATMAP]
-        assert ex.heatmap.label == "displacement from input (mm)"
+        assert [p.key for p in ex.panels] == ["identity", "input", OUTPUT, HEATMAP]
         assert "displacement from input (mm)" in ex.plotter.scalar_bars
-        expected = 1000 * per_vertex_error(data.output[0], data.poses[0])
+        out = stand_in_output(arrays["gt"])
+        expected = 1000 * per_vertex_error(out[0], arrays["seq"][0])
         np.testing.assert_allclose(ex.meshes[HEATMAP]["distance_mm"], expected, rtol=1e-5)
     finally:
         ex.close()
 
 
-def test_heatmap_scalars_are_per_vertex_errors_and_clim_fixed(explorer, data):
+def test_heatmap_scalars_are_per_vertex_errors_and_clim_fixed(explorer, arrays):
     lut = explorer.actors[HEATMAP].mapper.lookup_table
     clim = tuple(explorer.actors[HEATMAP].mapper.scalar_range)
     assert "error vs ground truth (mm)" in explorer.plotter.scalar_bars
+    out = stand_in_output(arrays["gt"])
     for frame in (0, 3, 7):
         explorer.apply(lambda s, f=frame: state.seek(s, f))
-        expected = 1000 * per_vertex_error(data.output[frame], data.gt[frame])  # (V,)
+        expected = 1000 * per_vertex_error(out[frame], arrays["gt"][frame])  # (V,)
         np.testing.assert_allclose(explorer.meshes[HEATMAP]["distance_mm"], expected, rtol=1e-5)
         assert tuple(explorer.actors[HEATMAP].mapper.scalar_range) == clim
-        assert f"{expected.mean():.1f}" in explorer.texts["stats"].input
-    assert clim == (0.0, explorer.heatmap.clim)
+        assert f"{expected.mean():.1f}" in explorer.texts[f"stats:{HEATMAP}"].input
+    assert clim == (0.0, explorer.clim)
     assert lut.GetUseAboveRangeColor()
-    assert explorer.heatmap.clim == 5 * np.ceil(
-        np.percentile(1000 * per_vertex_error(data.output, data.gt), 99) / 5
-    )
+    # the rule: 95th percentile of every computed frame's errors, rounded up to 5 mm
+    naive = np.percentile(1000 * per_vertex_error(out, arrays["gt"]), 95)
+    assert heatmap.readable_top(naive) <= explorer.clim <= heatmap.readable_top(naive + 1.0)
 
 
 def test_frame_change_updates_geometry_in_place(explorer, data):
     meshes = dict(explorer.meshes)
     n_actors = [len(r.actors) for r in explorer.plotter.renderers]
     explorer.apply(lambda s: state.seek(s, 5))
-    assert explorer.meshes == meshes  # the same PolyData objects
+    assert explorer.meshes.keys() == meshes.keys()
+    assert all(explorer.meshes[k] is meshes[k] for k in meshes)  # the same PolyData objects
     assert [len(r.actors) for r in explorer.plotter.renderers] == n_actors
-    shift = explorer._shift[5]
-    np.testing.assert_allclose(explorer.meshes["output"].points, data.output[5] + shift, atol=1e-6)
-    np.testing.assert_allclose(explorer.meshes["gt"].points, data.gt[5] + shift, atol=1e-6)
+    shift = explorer.shift(5)
+    out = data.methods[0].verts.data
+    np.testing.assert_allclose(explorer.meshes[OUTPUT].points, out[5] + shift, atol=1e-6)
+    np.testing.assert_allclose(explorer.meshes["gt"].points, data.inputs.gt.data[5] + shift,
+                               atol=1e-6)
     # what the renderer draws is that same dataset
-    assert explorer.actors["output"].mapper.dataset is explorer.meshes["output"]
+    assert explorer.actors[OUTPUT].mapper.dataset is explorer.meshes[OUTPUT]
 
 
 def _press(explorer, keysym):
@@ -150,7 +169,7 @@ def test_timer_events_advance_only_while_playing(explorer):
     assert explorer.state.frame == 0  # looped
 
 
-def test_slider_scrubs(explorer, data):
+def test_slider_scrubs(explorer, arrays):
     controls = Controls(explorer)
     rep = controls.slider.GetRepresentation()
     rep.SetValue(6.4)
@@ -158,7 +177,7 @@ def test_slider_scrubs(explorer, data):
     assert explorer.state.frame == 6
     np.testing.assert_allclose(
         explorer.meshes[HEATMAP]["distance_mm"],
-        1000 * per_vertex_error(data.output[6], data.gt[6]),
+        1000 * per_vertex_error(stand_in_output(arrays["gt"])[6], arrays["gt"][6]),
         rtol=1e-5,
     )
 
@@ -176,8 +195,9 @@ def test_click_picks_the_vertex_under_the_cursor(explorer, data):
     info = explorer.pick(x, y)
     assert info is not None and info.panel == HEATMAP
     assert np.linalg.norm(points[info.vertex] - points[chest]) < 0.05
-    np.testing.assert_allclose(info.position, data.output[0][info.vertex], atol=1e-6)
-    assert info.value_mm == pytest.approx(explorer.heatmap.values_mm[0, info.vertex])
+    np.testing.assert_allclose(info.position, data.methods[0].verts.data[0][info.vertex],
+                               atol=1e-6)
+    assert info.values_mm["sst"] == pytest.approx(data.methods[0].dist.data[0, info.vertex])
     assert f"vertex {info.vertex}" in explorer.texts["pick"].input
     assert explorer.pick(2, 2) is None  # empty background
 
@@ -186,8 +206,8 @@ def test_selection_follows_the_frame(explorer, data):
     explorer.select("gt", 10)
     explorer.apply(lambda s: state.seek(s, 4))
     info = explorer.pick_info()
-    np.testing.assert_allclose(info.position, data.gt[4][10])
-    assert info.value_mm == pytest.approx(explorer.heatmap.values_mm[4, 10])
+    np.testing.assert_allclose(info.position, data.inputs.gt.data[4][10])
+    assert info.values_mm["sst"] == pytest.approx(data.methods[0].dist.data[4, 10])
     with pytest.raises(ValueError):
         explorer.select("gt", data.n_vertices)
 
@@ -204,30 +224,7 @@ def test_screenshot_key_never_overwrites(tmp_path, data):
 # -- the loader's cache ---------------------------------------------------------------
 
 
-def test_cache_skips_the_model_and_follows_inputs_and_fingerprint(sample, tmp_path):
-    calls = []
-
-    def gt_as_output(identity, poses, progress):  # explicit: ground truth as the "output"
-        calls.append(len(poses))
-        progress(len(poses))
-        return load_inputs(sample.identity, sample.seq, sample.gt).gt
-
-    inputs = load_inputs(sample.identity, sample.seq)
-    first = run_transfer(inputs, gt_as_output, "a", tmp_path, progress=False)
-    again = run_transfer(inputs, gt_as_output, "a", tmp_path, progress=False)
-    assert calls == [8]
-    np.testing.assert_array_equal(first, again)
-    run_transfer(inputs, gt_as_output, "b", tmp_path, progress=False)
-    assert calls == [8, 8]
-    moved = dataclasses.replace(inputs, identity=inputs.identity + 0.001)
-    run_transfer(moved, gt_as_output, "a", tmp_path, progress=False)
-    assert calls == [8, 8, 8]
-    assert len(list(tmp_path.glob("transfer-*.npy"))) == 3
-
-
 def test_loader_rejects_mismatched_inputs(sample, tmp_path):
-    with pytest.raises(InputError, match="615"):
-        load_inputs(sample.identity, sample.seq, expect_vertices=12272)
     short = tmp_path / "gt_short"
     short.mkdir()
     for p in sorted(sample.gt.iterdir())[:3]:
@@ -238,7 +235,7 @@ def test_loader_rejects_mismatched_inputs(sample, tmp_path):
     inputs = load_inputs(sample.identity, sample.seq)
     write_mesh(other, inputs.identity, inputs.faces[:, [0, 2, 1]])
     with pytest.raises(InputError, match="faces differ"):
-        load_inputs(other, sample.seq)
+        load_inputs(other, sample.seq).poses.get(0)  # checked when the frame is read
 
 
 # -- exports --------------------------------------------------------------------------
@@ -282,3 +279,127 @@ def test_exports_refuse_to_overwrite(explorer, tmp_path):
         export.export_video(explorer, tmp_path / "x.avi", progress=False)
     written = export.save_figure(explorer, [0, 4], target, force=True, progress=False)
     assert written.size == (SIZE[0], 2 * SIZE[1])
+
+
+# -- methods side by side, the timeline, frames not computed yet ---------------------
+
+
+@pytest.fixture
+def two(arrays):
+    data = _data(arrays, sst=stand_in_output(arrays["gt"]), copy=arrays["seq"])
+    ex = Explorer(data, ViewerConfig(window_size=(600, 420), timeline=True), off_screen=True)
+    yield ex
+    ex.close()
+
+
+def test_two_methods_share_one_colour_range_and_have_their_own_stats(two, arrays):
+    cells = two.layout.cells
+    assert cells["output:sst"][0] == 0 and cells["heatmap:sst"] == (1, cells["output:sst"][1])
+    assert cells["heatmap:copy"] == (1, cells["output:copy"][1])
+    ranges = {tuple(two.actors[k].mapper.scalar_range) for k in ("heatmap:sst", "heatmap:copy")}
+    assert ranges == {(0.0, two.clim)}
+    assert len(two.plotter.scalar_bars) == 1
+    copy_err = 1000 * per_vertex_error(arrays["seq"][0], arrays["gt"][0])
+    np.testing.assert_allclose(two.meshes["heatmap:copy"]["distance_mm"], copy_err, rtol=1e-5)
+    assert f"{copy_err.mean():.1f}" in two.texts["stats:heatmap:copy"].input
+    assert two.texts["stats:heatmap:sst"].input != two.texts["stats:heatmap:copy"].input
+    # the shared range covers both methods' errors
+    both = np.concatenate([copy_err, 1000 * per_vertex_error(stand_in_output(arrays["gt"])[0],
+                                                             arrays["gt"][0])])
+    assert two.clim >= np.percentile(both, 95)
+
+
+def test_timeline_click_jumps_and_cursor_follows(two):
+    controls = Controls(two)
+    two.image()
+    tl = two.timeline
+    renderer = tl.renderer
+    width, height = two.plotter.window_size
+    vx0, vy0, vx1, vy1 = renderer.GetViewport()
+    from sst_viewer.timeline import x_of
+
+    x = (vx0 + (vx1 - vx0) * float(x_of(6, 8))) * width
+    y = (vy0 + vy1) / 2 * height
+    assert controls.on_click(x, y) == 6
+    assert two.state.frame == 6 and tl.frame == 6
+    cursor = tl.cursor.mapper.GetInput()
+    assert cursor.GetPoint(0)[0] == pytest.approx(float(x_of(6, 8)))
+    # frames 0 and 6 were drawn, so computed: two lone points; then all 8, one line
+    assert tl.rmse_lines["copy"].mapper.GetInput().GetNumberOfPoints() == 2
+    two.data.ensure(range(8))
+    two.update()
+    line = tl.rmse_lines["copy"].mapper.GetInput()
+    assert (line.GetNumberOfPoints(), line.GetNumberOfLines()) == (8, 7)
+
+
+def test_help_shows_in_the_strip_not_over_a_panel(two):
+    two.toggle_help()
+    help_renderer = next(r for r in two.plotter.renderers if two.texts["help"] in r.actors.values())
+    assert help_renderer is two.timeline.renderer
+    assert not two.timeline.cursor.actor.GetVisibility()
+    assert two.timeline_frame(10, 10) is None  # no jumping through the help
+
+
+def test_frames_not_computed_show_as_computing_and_fill_in(arrays):
+    calls = []
+    gt = arrays["gt"]
+
+    def slow(frames):
+        calls.append(list(frames))
+        return stand_in_output(gt)[frames]
+
+    data = _data(arrays, copy=arrays["seq"])
+    from sst_viewer.frames.compute import MethodTrack
+
+    lazy = LazyFrames(len(gt), slow, "lazy")
+    data = ViewerData(data.inputs, (MethodTrack.of("lazy", "test", lazy, data.inputs.reference,
+                                                   data.inputs.faces),))
+    data.ensure([0])
+    data.pose_normals.ensure(range(8))  # as the window does: the inputs read up front
+    ex = Explorer(data, ViewerConfig(window_size=SIZE, timeline=True), off_screen=True,
+                  wait=False)
+    asked = []
+    ex.on_missing = asked.append
+    try:
+        ex.apply(lambda s: state.seek(s, 5))
+        assert calls == [[0]]  # nothing computed on the main thread
+        assert asked == [5]
+        assert not ex.actors["output:lazy"].visibility
+        assert "computing frame 5" in ex.texts["wait:output:lazy"].input
+        assert ex.actors["input"].visibility  # the inputs are shown meanwhile
+        data.ensure([5])  # what the worker does
+        assert ex.poll()
+        assert ex.actors["output:lazy"].visibility
+        np.testing.assert_allclose(ex.meshes["output:lazy"].points,
+                                   stand_in_output(gt)[5] + ex.shift(5), atol=1e-6)
+        assert not ex.poll()  # nothing new
+    finally:
+        ex.close()
+
+
+def test_playback_waits_for_a_frame_not_ready(arrays):
+    from sst_viewer.frames.compute import MethodTrack
+
+    base = _data(arrays)
+    lazy = LazyFrames(8, lambda f: stand_in_output(arrays["gt"])[f], "lazy")
+    data = ViewerData(base.inputs, (MethodTrack.of("m", "t", lazy, base.inputs.reference,
+                                                   base.inputs.faces),))
+    data.ensure([0])
+    ex = Explorer(data, ViewerConfig(window_size=SIZE), off_screen=True, wait=False)
+
+    class Recorder:
+        wanted = []
+
+        def request(self, frame):
+            self.wanted.append(frame)
+
+    controls = Controls(ex, filler=Recorder())
+    try:
+        ex.apply(state.toggle_play)
+        controls.on_tick()
+        assert ex.state.frame == 0 and Recorder.wanted[-1] == 1
+        data.ensure([1])
+        controls.on_tick()
+        assert ex.state.frame == 1
+    finally:
+        ex.close()

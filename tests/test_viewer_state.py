@@ -5,10 +5,13 @@ import dataclasses
 import numpy as np
 import pytest
 
+from sst_core import metrics
 from sst_core.errors import InputError
 from sst_viewer import keys, state
 from sst_viewer.export import parse_frames
-from sst_viewer.heatmap import build_heatmap, default_clim
+from sst_viewer.frames.compute import distances_mm, frame_stats
+from sst_viewer.frames.lazy import LazyFrames
+from sst_viewer.heatmap import readable_top
 from sst_viewer.state import PlaybackState
 
 # keys pyvista and VTK bind already, and VTK's widget switch "i"
@@ -62,31 +65,28 @@ def test_fps_steps_and_bounds():
     assert state.faster(PlaybackState(fps=7, n_frames=2)).fps == 10
 
 
-def test_default_clim_is_rounded_99th_percentile():
-    values = np.linspace(0.0, 100.0, 10001)
-    assert default_clim(values) == 100.0  # 99th percentile 99 -> 100
-    assert default_clim(np.array([0.0, 0.1])) == 5.0  # at least one step
-    assert default_clim(np.full(10, 12.0)) == 15.0
-    assert default_clim(np.full(10, 391.0)) == 400.0  # ticks 0, 80, 160, ... not 0, 79, ...
+def test_readable_top_ticks():
+    assert readable_top(99.0) == 100.0
+    assert readable_top(0.1) == 5.0  # at least one step
+    assert readable_top(12.0) == 15.0
+    assert readable_top(391.0) == 400.0  # ticks 0, 80, 160, ... not 0, 79, ...
 
 
-def test_heatmap_values_and_stats_match_naive_loop():
+def test_distances_and_stats_match_naive_loop():
     rng = np.random.default_rng(0)
     ref = rng.normal(size=(3, 20, 3)).astype(np.float32)
     out = ref + rng.normal(scale=0.01, size=ref.shape).astype(np.float32)
-    heat = build_heatmap(out, ref, against_gt=True, clim=25.0)
+    dist = distances_mm(LazyFrames.from_array(out), LazyFrames.from_array(ref))
+    stats = frame_stats(dist)
     for t in range(3):
         for v in range(20):
             naive = 1000.0 * np.sqrt(sum((out[t, v, k] - ref[t, v, k]) ** 2 for k in range(3)))
-            assert heat.values_mm[t, v] == pytest.approx(naive, rel=1e-5)
-        e = heat.values_mm[t]
-        assert heat.stats[t].mean_mm == pytest.approx(e.mean(), rel=1e-5)
-        assert heat.stats[t].max_mm == pytest.approx(e.max(), rel=1e-5)
-        assert heat.stats[t].rmse_m * 1000 == pytest.approx(np.sqrt((e**2).mean()), rel=1e-4)
-    assert heat.clim == 25.0 and heat.label == "error vs ground truth (mm)"
-    assert build_heatmap(out, ref, against_gt=False).label == "displacement from input (mm)"
-    with pytest.raises(ValueError):
-        build_heatmap(out, ref, True, clim=0.0)
+            assert dist.get(t)[v] == pytest.approx(naive, rel=1e-5)
+        e = dist.get(t)
+        mean, top, rmse = stats.get(t)
+        assert mean == pytest.approx(e.mean(), rel=1e-5)
+        assert top == pytest.approx(e.max(), rel=1e-5)
+        assert rmse == pytest.approx(1000 * metrics.rmse(out[t], ref[t]), rel=1e-4)
 
 
 def test_keys_avoid_reserved_and_are_listed_in_help():
