@@ -113,7 +113,9 @@ def check_targets(out, force: bool = False) -> list:
     return paths
 
 
-def load_methods(corpus: Corpus, checkpoints: dict, copy_floor: bool, device) -> dict:
+def load_methods(
+    corpus: Corpus, checkpoints: dict, copy_floor: bool, device, arap: bool = False
+) -> dict:
     """Load every checkpoint; returns ``{name: [model per seed]}``.
 
     A checkpoint trained on another topology is accepted: every network here is per
@@ -126,8 +128,10 @@ def load_methods(corpus: Corpus, checkpoints: dict, copy_floor: bool, device) ->
     """
     if copy_floor and COPY_FLOOR in checkpoints:
         raise InputError(None, f"method name {COPY_FLOOR!r} is taken by --copy-floor")
-    if not checkpoints and not copy_floor:
-        raise InputError(None, "nothing to evaluate: give --method NAME=CHECKPOINT or --copy-floor")
+    if not checkpoints and not copy_floor and not arap:
+        raise InputError(
+            None, "nothing to evaluate: give --method NAME=CHECKPOINT, --arap or --copy-floor"
+        )
     models = {}
     for name, paths in checkpoints.items():
         paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
@@ -256,7 +260,7 @@ def evaluate(
         raise ValueError(f"batch_size must be positive, got {batch_size}")
     corpus = Corpus(corpus)
     device = torch.device(device)
-    models = load_methods(corpus, checkpoints, copy_floor, device)
+    models = load_methods(corpus, checkpoints, copy_floor, device, arap)
     if arap:
         from sst_core.arap import ArapMethod
 

@@ -16,7 +16,7 @@ def demo(tmp_path_factory):
     return demo_arrays(ensure_demo(tmp_path_factory.mktemp("demo")))
 
 
-def test_shipped_checkpoint_is_small_fp16_and_complete():
+def test_shipped_checkpoint_is_small_fp32_and_complete():
     path = pretrained_path()
     assert path.stat().st_size <= 25 * 2**20
     data = torch.load(path, map_location="cpu", weights_only=False)
@@ -29,7 +29,7 @@ def test_shipped_checkpoint_is_small_fp16_and_complete():
         "metrics",
         "normalisation",
     } <= set(data)
-    assert all(v.dtype in (torch.float16, torch.float32) for v in data["generator"].values())
+    assert all(v.dtype == torch.float32 for v in data["generator"].values())
     assert "g_opt" not in data and "discriminator" not in data  # stripped for inference
 
 
@@ -52,3 +52,19 @@ def test_beats_the_copy_floor_by_three_times_on_the_demo(demo):
     floor = float(np.mean(rmse(demo["seq"], demo["gt"])))
     print(f"demo RMSE: model {ours * 1000:.1f} mm, copy floor {floor * 1000:.1f} mm")
     assert ours * 3 <= floor
+
+
+def test_moved_and_turned_inputs_give_the_same_transfer(demo):
+    """Translation and heading do not matter, by construction (to 0.1 mm)."""
+    from sst_core.frames import rotation_z
+
+    model = sst_core.load_pretrained()
+    seq, identity, faces = demo["seq"][:3], demo["identity"], demo["faces"]
+    out = sst_core.transfer(model, identity, seq, faces=faces)
+    shift = np.array([0.4, -1.1, -0.9], np.float32)
+    moved = sst_core.transfer(model, identity + 2 * shift, seq + shift, faces=faces)
+    assert np.abs(moved - shift - out).max() < 1e-4
+    turn = rotation_z(torch.tensor([1.9]))[0].numpy().T  # row vectors times R^T
+    other = rotation_z(torch.tensor([-0.6]))[0].numpy().T
+    turned = sst_core.transfer(model, identity @ other, seq @ turn, faces=faces)
+    assert np.abs(turned - out @ turn).max() < 1e-4
