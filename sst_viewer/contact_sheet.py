@@ -12,7 +12,6 @@ Regenerate the committed image with::
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 import imageio.v3 as iio
@@ -23,8 +22,9 @@ LABEL_WIDTH = 120
 
 
 def _pyvista():
-    # a headless EGL context: works without an X server, the same on a desktop
-    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    from sst_viewer import backend
+
+    backend.prepare(off_screen=True)  # EGL without a display, the same as the viewer's
     import pyvista as pv
 
     pv.OFF_SCREEN = True
