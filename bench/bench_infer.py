@@ -33,10 +33,9 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import torch
-from harness import machine, measure
+from harness import interleaved_times, machine, measure
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_flatten
 
@@ -132,14 +131,7 @@ def copy_bandwidth(n_bytes: int, repeats: int) -> float:
 
 def best_and_median(fns: dict, repeats: int) -> dict:
     """``{name: (min s, median s)}`` of ``fns``, timed round-robin after one warm-up each."""
-    for fn in fns.values():
-        fn()
-    times = {name: [] for name in fns}
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            start = time.perf_counter()
-            fn()
-            times[name].append(time.perf_counter() - start)
+    times = interleaved_times(fns, warmup=1, repeats=repeats)
     return {name: (min(t), statistics.median(t)) for name, t in times.items()}
 
 

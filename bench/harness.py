@@ -42,8 +42,8 @@ def measure(fn: Callable[[], object], warmup: int = 1, repeats: int = 5) -> floa
     return statistics.median(times)
 
 
-def measure_interleaved(fns: dict, warmup: int = 1, repeats: int = 5) -> dict:
-    """Median wall time of each of ``fns`` ``{name: fn}``, timed round-robin.
+def interleaved_times(fns: dict, warmup: int = 1, repeats: int = 5) -> dict:
+    """Every timed run of each of ``fns`` ``{name: fn}``, round-robin: ``{name: [s, ...]}``.
 
     On a shared machine the load drifts; taking one run of every variant per round
     spreads that drift over all of them instead of penalising whichever ran last.
@@ -57,6 +57,12 @@ def measure_interleaved(fns: dict, warmup: int = 1, repeats: int = 5) -> dict:
             start = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - start)
+    return times
+
+
+def measure_interleaved(fns: dict, warmup: int = 1, repeats: int = 5) -> dict:
+    """Median wall time of each of ``fns`` ``{name: fn}``, timed round-robin."""
+    times = interleaved_times(fns, warmup, repeats)
     return {name: statistics.median(t) for name, t in times.items()}
 
 
