@@ -76,14 +76,13 @@ def _example(tmp_path):
     return sample, checkpoint
 
 
-def _open(display, tmp_path, sample, checkpoint, size, *extra):
+def _launch(display, *argv):
+    """Start ``sst-view ARGV`` on ``display``; returns ``(process, window id)`` once it shows."""
     env = dict(os.environ, DISPLAY=display)
     env.pop("VTK_DEFAULT_OPENGL_WINDOW", None)  # the real X window, not EGL
     code = "import sys; from sst_viewer.cli import main; sys.exit(main())"
     viewer = subprocess.Popen(
-        [sys.executable, "-c", code, str(sample.identity), str(sample.seq), "--gt",
-         str(sample.gt), "--checkpoint", str(checkpoint), "--cache-dir", str(tmp_path / "c"),
-         "--size", f"{size[0]}x{size[1]}", "--screenshot-dir", str(tmp_path / "shots"), *extra],
+        [sys.executable, "-c", code, *map(str, argv)],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
 
@@ -95,6 +94,14 @@ def _open(display, tmp_path, sample, checkpoint, size, *extra):
     wid = _wait_for(window, 120, "the sst-view window")
     _xdotool(display, "windowfocus", "--sync", wid)
     return viewer, wid
+
+
+def _open(display, tmp_path, sample, checkpoint, size, *extra):
+    return _launch(
+        display, sample.identity, sample.seq, "--gt", sample.gt, "--checkpoint", checkpoint,
+        "--cache-dir", tmp_path / "c", "--size", f"{size[0]}x{size[1]}",
+        "--screenshot-dir", tmp_path / "shots", *extra,
+    )
 
 
 def test_window_keys_and_screenshots(xvfb, tmp_path):

@@ -5,7 +5,6 @@ The model is a real, untrained, tiny 615-vertex checkpoint (``tiny_checkpoint`` 
 """
 
 import csv
-import os
 import subprocess
 import sys
 import time
@@ -14,7 +13,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
-from test_viewer_desktop import _wait_for, _xdotool, xvfb  # noqa: F401 (xvfb: a fixture)
+from test_viewer_desktop import _launch, _wait_for, _xdotool, xvfb  # noqa: F401 (xvfb: a fixture)
 
 from sst_core.body import get_body
 from sst_core.checkpoint import load_checkpoint
@@ -162,24 +161,10 @@ def test_controls_key_rebuilds_in_background(session):
 @pytest.mark.slow
 def test_window_phenotype_key_changes_panels(xvfb, tmp_path, tiny_checkpoint):  # noqa: F811
     display = xvfb
-    env = dict(os.environ, DISPLAY=display)
-    env.pop("VTK_DEFAULT_OPENGL_WINDOW", None)
     shots = tmp_path / "shots"
-    code = "import sys; from sst_viewer.cli import main; sys.exit(main())"
-    viewer = subprocess.Popen(
-        [sys.executable, "-c", code, "--explore", "--phenotype", "weight=0.5", "--checkpoint",
-         str(tiny_checkpoint), "--size", "768x300", "--screenshot-dir", str(shots)],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
+    viewer, wid = _launch(display, "--explore", "--phenotype", "weight=0.5", "--checkpoint",
+                          tiny_checkpoint, "--size", "768x300", "--screenshot-dir", shots)
     try:
-        def window():
-            assert viewer.poll() is None, viewer.stdout.read()
-            found = _xdotool(display, "search", "--name", "sst-view").stdout.split()
-            return found[0] if found else None
-
-        wid = _wait_for(window, 120, "the sst-view window")
-        _xdotool(display, "windowfocus", "--sync", wid)
-
         def grab():
             before = set(shots.iterdir()) if shots.exists() else set()
             _xdotool(display, "key", "g")
