@@ -187,15 +187,8 @@ def main(argv=None) -> None:
             (fast_deform(model, poses[:b], style) - model.deform(poses[:b], style)).abs().max()
             for b in BATCHES
         )
-        from sst_core.transfer import load_pretrained
-
-        shipped = load_pretrained()
-        shipped_style = shipped.style(identity)
-        shipped_diff = (
-            fast_deform(shipped, poses, shipped_style) - shipped.deform(poses, shipped_style)
-        ).abs().max()  # fmt: skip
-    print(f"max |fast_deform - deform|: {diff:.2e} m (random weights), {shipped_diff:.2e} m "
-          f"(shipped checkpoint)")  # fmt: skip
+    # the shipped model is a BaseResidual (sst_core.residual): it runs its own deform
+    print(f"max |fast_deform - deform|: {diff:.2e} m (random weights)")
     print()
     for threads in args.threads:
         torch.set_num_threads(threads)

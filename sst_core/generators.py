@@ -16,9 +16,11 @@ from sst_core.baselines import (
     NeuralPoseTransferMaxPool,
 )
 from sst_core.model import Generator, ModelConfig
+from sst_core.residual import BaseResidual
 
 GENERATORS = {
     "sst": Generator,
+    "sst_residual": BaseResidual,
     "sst_absolute": AbsoluteOutput,
     "npt": NeuralPoseTransfer,
     "npt_maxpool": NeuralPoseTransferMaxPool,

@@ -133,6 +133,8 @@ def fast_deform(model: Generator, pose_in: torch.Tensor, style: list, chunk: int
 
     Raises
     ------
+    TypeError
+        For a subclass of :class:`~sst_core.model.Generator` (their ``deform`` differs).
     ValueError
         If ``pose_in`` does not have the model's input channels, or ``chunk < 1``.
 
@@ -145,6 +147,10 @@ def fast_deform(model: Generator, pose_in: torch.Tensor, style: list, chunk: int
     >>> torch.allclose(fast_deform(g, pose, style), g.deform(pose, style), atol=1e-6)
     True
     """
+    if type(model) is not Generator:
+        raise TypeError(
+            f"fast_deform computes Generator.deform; a {type(model).__name__} has its own deform"
+        )
     config = model.config
     if pose_in.ndim != 3 or pose_in.shape[2] != config.in_channels:
         raise ValueError(

@@ -23,6 +23,7 @@ import json
 import math
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -248,6 +249,7 @@ def make_batch(
     device,
     faces=None,
     whole_pose: bool = False,
+    base=None,
 ) -> Batch:
     """Canonical frames of whole-mesh triplets, then a vertex subset (0: keep all).
 
@@ -255,11 +257,15 @@ def make_batch(
     With ``whole_pose`` (models that pool the pose into one code, NPT's protocol) the
     pose is the whole mesh in a random vertex order and the identity and ground truth
     are a subset (or all vertices) in another random order, so no vertex order is shared.
+    ``base`` (a model's ``with_base``, for models that correct a geometric base) appends
+    the base to the whole-mesh pose inputs before the subset is cut.
     """
     id_frame = identity_frame(triplets.identity)
     identity = canonical_inputs(triplets.identity, id_frame, faces)
     frame = pose_frame(triplets.pose, identity[..., :3])
     pose = canonical_inputs(triplets.pose, frame, faces)
+    if base is not None:
+        pose = base(pose, identity[..., :3], faces)
     gt = frame.to_canonical(triplets.gt)
     n = triplets.pose.shape[1]
     if max_vertices:
@@ -354,6 +360,14 @@ class Trainer:
             self.d = ddp(self.discriminator)
         self.rng = np.random.default_rng([config.seed, self.rank])
         self.torch_rng = torch.Generator().manual_seed(config.seed * 1000 + self.rank)
+        # a model that corrects a geometric base spends a numpy fit per triplet: its
+        # batches are drawn one step ahead in a second thread, with their own generator
+        reads_base = getattr(self.generator, "reads_base", False)
+        self.base = self.generator.with_base if reads_base else None
+        self.batch_rng = torch.Generator().manual_seed(config.seed * 1000 + 500 + self.rank)
+        self._prefetch = ThreadPoolExecutor(1) if self.base is not None else None
+        self._next = None
+        self._pending_state = None
         self.step = 0
         self.elapsed_s = 0.0  # training wall time over every session of the run
         self.metrics = {}
@@ -365,13 +379,12 @@ class Trainer:
         cfg = self.config
         for group in self.g_opt.param_groups:
             group["lr"] = learning_rate(cfg, self.step, self.elapsed_s)
-        triplets = self.corpus.sample(
-            "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share
-        )
-        batch = make_batch(
-            triplets, self.edges, cfg.max_vertices, self.torch_rng, self.device, self.faces,
-            whole_pose=self.generator.pools_pose,
-        )  # fmt: skip
+        if self._prefetch is None:
+            batch = self._draw(self.torch_rng)
+        else:
+            batch = (self._next or self._prefetch.submit(self._draw, self.batch_rng)).result()
+            self._pending_state = self._draw_state()  # what the drawn-ahead batch starts from
+            self._next = self._prefetch.submit(self._draw, self.batch_rng)
         autocast = torch.autocast(
             "cuda", dtype=torch.bfloat16, enabled=cfg.amp and self.device.type == "cuda"
         )
@@ -399,6 +412,17 @@ class Trainer:
         self.step += 1
         return {k: float(v.detach()) for k, v in terms.items()}
 
+    def _draw(self, generator: torch.Generator) -> Batch:
+        """Sample training triplets and cut their batch."""
+        cfg = self.config
+        triplets = self.corpus.sample(
+            "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share
+        )
+        return make_batch(
+            triplets, self.edges, cfg.max_vertices, generator, self.device, self.faces,
+            whole_pose=self.generator.pools_pose, base=self.base,
+        )  # fmt: skip
+
     # -- validation ---------------------------------------------------------------------
     @torch.no_grad()
     def validate(self) -> dict:
@@ -418,8 +442,12 @@ class Trainer:
         return report
 
     # -- checkpoints ----------------------------------------------------------------------
+    def _draw_state(self) -> dict:
+        return {"numpy": self.rng.bit_generator.state, "batch_torch": self.batch_rng.get_state()}
+
     def _rng_states(self) -> list:
-        state = {"numpy": self.rng.bit_generator.state, "torch": self.torch_rng.get_state()}
+        # a batch drawn ahead is drawn again after a resume: save the state before it
+        state = {"torch": self.torch_rng.get_state(), **(self._pending_state or self._draw_state())}
         if self.world == 1:
             return [state]
         gathered = [None] * self.world
@@ -470,6 +498,8 @@ class Trainer:
         state = data["rng"][self.rank]
         self.rng.bit_generator.state = state["numpy"]
         self.torch_rng.set_state(state["torch"])
+        if "batch_torch" in state:
+            self.batch_rng.set_state(state["batch_torch"])
         return True
 
     # -- logging --------------------------------------------------------------------------

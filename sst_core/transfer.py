@@ -98,6 +98,8 @@ def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch
         )
     frame = pose_frame(pose, prepared.canonical)
     inputs = canonical_inputs(pose, frame, prepared.faces)
+    if getattr(model, "reads_base", False):
+        inputs = model.with_base(inputs, prepared.canonical, prepared.faces)
     # the fused path computes exactly Generator.deform (tested to 1e-5 m), without autograd;
     # subclasses that override deform (the absolute-output ablation) take their own
     if type(model) is Generator and not torch.is_grad_enabled():

@@ -65,15 +65,14 @@ def test_float32_rounding_is_no_worse_than_deforms(preset, normals):
     assert error <= 2 * reference_error + 1e-7
 
 
-def test_shipped_model_matches_within_1e5_m():
-    from sst_core.transfer import load_pretrained
+def test_subclasses_with_their_own_deform_are_refused():
+    from sst_core.model import ModelConfig
+    from sst_core.residual import BaseResidual
 
-    model = load_pretrained()
-    pose, identity = inputs(model, 2, 4000, dtype=torch.float32)
-    with torch.no_grad():
-        style = model.style(identity)
-        want = model.deform(pose, style)
-    assert (fast_deform(model, pose, style) - want).abs().max() < 1e-5
+    model = BaseResidual(ModelConfig(**{**PRESETS["tiny"].to_dict(), "normals": True}))
+    pose, identity = torch.rand(1, 20, 21), torch.rand(1, 20, 6)
+    with pytest.raises(TypeError, match="BaseResidual has its own deform"):
+        fast_deform(model, pose, model.style(identity))
 
 
 @pytest.mark.parametrize("chunk", [1, 7, 64, 300, 10_000])

@@ -1,0 +1,168 @@
+"""The network as a correction of a geometric transfer: the shipped model's design.
+
+:class:`BaseResidual` is the paper's generator (PointNet-like encoder, decoder of
+AdaIN residual blocks conditioned per vertex on the identity) with two changes:
+
+- **a base to correct.** Before the network runs, the identity is turned into the pose
+  by :class:`sst_core.arap.RotationTransfer`: its edges rotated by the pose's per-vertex
+  rotations and integrated, its lowest vertex on the pose's floor. The encoder reads the
+  pose, the base (coordinates and normals of both) and each vertex's 1-ring rotation
+  from the identity to the pose (21 channels). The decoder's offsets are read in the
+  identity's frame and turned by that rotation, so a correction learnt on a limb follows
+  the limb, and the output is ``base + R offsets + shift``. With its zero-initialised
+  heads the untrained network answers the base, so training starts at the geometric
+  fit's error (23 mm centred on val_unseen_identity, where a zero-head
+  :class:`~sst_core.model.Generator` starts at the copy floor's 87) and only has to learn
+  what rotation transfer gets wrong: joints, where the pose's 1-rings turn with its own
+  body, not the identity's, and the shrinking of a least-squares integration.
+- **a global placement head.** Every layer of the paper's generator is per vertex and
+  the decoder's instance normalisations remove per-mesh means, so nothing in it can move
+  the whole body by an amount that depends on the pair. Yet where a body stands follows
+  from both builds (a taller body's centroid is higher on the same floor, a backpack
+  moves it back). The translation has two parts: an MLP on the mean encoder features and
+  the identity's mean point features, and an *anchor*: the mean of ``pose - base`` over
+  vertices weighted by a softmax of per-vertex logits, less its plain mean, gated per
+  axis. The anchor lets the network say which vertices should coincide in the pose and
+  in the output: the motion moves every body's root joint alike, and a joint sits inside
+  the ring of vertices around it, whatever the build. The subtraction, not a closed
+  gate (it starts at 1), makes the anchor start at zero, so its logits learn from the
+  first step; with zero logits and heads the untrained model answers the base.
+
+The means make the model independent of vertex count and order (training runs on
+vertex subsets); the base needs the faces, so :meth:`BaseResidual.with_base` is called
+by :func:`sst_core.transfer.deform_world` and :func:`sst_core.train.make_batch`, on
+whole meshes in their canonical frames, before any subset is cut.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+from torch import nn
+
+from sst_core.arap import RotationTransfer
+from sst_core.geometry import vertex_normals
+from sst_core.model import Generator, ModelConfig
+
+CODE = 128  # width of the identity's pooled code and of the placement MLP
+BASE_CHANNELS = 21  # per vertex: pose xyz + normal, base xyz + normal, 1-ring rotation
+
+
+@dataclasses.dataclass
+class ResidualStyle:
+    """What a :class:`BaseResidual` keeps of an identity (computed once per sequence).
+
+    Attributes
+    ----------
+    modulations : list
+        The AdaIN modulations, as :meth:`sst_core.model.Generator.style`.
+    code : torch.Tensor
+        The identity's mean point features, ``(B, CODE)``.
+    """
+
+    modulations: list
+    code: torch.Tensor
+
+
+class BaseResidual(Generator):
+    """The paper's generator, correcting a rotation-transfer base (module docstring).
+
+    Parameters
+    ----------
+    config : ModelConfig
+        Widths; ``normals`` must be set (the base is read with its normals).
+    """
+
+    reads_base = True  # inputs carry the base: see with_base
+
+    def __init__(self, config: ModelConfig):
+        if not config.normals:
+            raise ValueError("BaseResidual reads normals: use a config with normals=True")
+        super().__init__(config)
+        c = config.in_channels
+        self.encoder[0] = nn.Conv1d(BASE_CHANNELS, config.encoder[0], 1)  # pose, base, R
+        self.identity_points = nn.Sequential(
+            nn.Conv1d(c, CODE // 2, 1), nn.ReLU(), nn.Conv1d(CODE // 2, CODE, 1), nn.ReLU()
+        )
+        self.placement = nn.Sequential(
+            nn.Linear(config.encoder[-1] + CODE, CODE), nn.ReLU(), nn.Linear(CODE, 3)
+        )
+        nn.init.zeros_(self.placement[-1].weight)  # starts at the base's placement
+        nn.init.zeros_(self.placement[-1].bias)
+        self.anchor = nn.Conv1d(config.decoder[-1], 1, 1)  # per-vertex anchor logit
+        nn.init.zeros_(self.anchor.weight)
+        nn.init.zeros_(self.anchor.bias)
+        self.anchor_gate = nn.Parameter(torch.ones(3))  # per axis
+        self._transfers: dict = {}
+
+    # -- the base -----------------------------------------------------------------------
+    def transfer_for(self, faces: torch.Tensor, n_vertices: int) -> RotationTransfer:
+        """The factorised :class:`RotationTransfer` of one topology (cached, 4 at most)."""
+        array = faces.detach().cpu().numpy().astype(np.int64)
+        key = (n_vertices, array.shape, array.tobytes())
+        if key not in self._transfers:
+            if len(self._transfers) >= 4:
+                self._transfers.pop(next(iter(self._transfers)))
+            self._transfers[key] = RotationTransfer(array, n_vertices)
+        return self._transfers[key]
+
+    @torch.no_grad()
+    def with_base(self, pose: torch.Tensor, identity: torch.Tensor, faces) -> torch.Tensor:
+        """Append the base to canonical pose inputs.
+
+        Parameters
+        ----------
+        pose : torch.Tensor
+            Pose inputs in the pose's canonical frame, ``(B, V, 6)``.
+        identity : torch.Tensor
+            The canonical identity's coordinates, ``(B, V, 3)`` or ``(1, V, 3)``.
+        faces : torch.Tensor
+            ``(F, 3)`` int64.
+
+        Returns
+        -------
+        torch.Tensor
+            ``(B, V, BASE_CHANNELS)``: pose xyz, pose normal, base xyz, base normal, and
+            the row-major rotation from the identity's 1-ring to the pose's.
+        """
+        faces = torch.as_tensor(faces, dtype=torch.int64, device=pose.device)
+        transfer = self.transfer_for(faces, pose.shape[1])
+        ident = identity.detach().cpu().double().numpy()
+        base, rot = transfer(ident, pose[..., :3].cpu().double().numpy(), rotations=True)
+        base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
+        rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
+        return torch.cat([pose, base, vertex_normals(base, faces), rot], dim=-1)
+
+    # -- the network --------------------------------------------------------------------
+    def style(self, identity: torch.Tensor) -> ResidualStyle:
+        """Modulations and pooled code of a canonical identity ``(B, V, C_in)``."""
+        code = self.identity_points(identity.transpose(1, 2)).mean(dim=2)  # (B, CODE)
+        return ResidualStyle(super().style(identity), code)
+
+    def deform(self, inputs: torch.Tensor, style: ResidualStyle) -> torch.Tensor:
+        """``inputs (B, V, 21)`` (:meth:`with_base`) -> the output ``(B, V, 3)``, canonical."""
+        c = self.config.in_channels
+        base = inputs[..., c : c + 3]
+        rotation = inputs[..., 2 * c :].unflatten(-1, (3, 3))  # (B, V, 3, 3)
+        features = self.features(inputs)  # (B, C, V)
+        x = features
+        for conv, norm, block, modulation in zip(
+            self.stage_convs, self.stage_norms, self.blocks, style.modulations
+        ):
+            x = block(norm(conv(x)), modulation)
+        local = self.config.output_scale * torch.tanh(self.head(x)).transpose(1, 2)
+        offsets = (rotation @ local[..., None])[..., 0]  # (B, V, 3), turned with the 1-ring
+        # where the pose and the base should coincide: a learnt weighting of the vertices
+        # (relative to equal weights, so that it is zero while the logits are)
+        weights = torch.softmax(self.anchor(x)[:, 0], dim=1)  # (B, V)
+        gap = inputs[..., :3] - base  # (B, V, 3)
+        align = (weights[..., None] * gap).sum(dim=1) - gap.mean(dim=1)  # (B, 3)
+        code = style.code.expand(inputs.shape[0], -1)
+        shift = self.placement(torch.cat([features.mean(dim=2), code], dim=1))  # (B, 3)
+        return base + offsets + (shift + self.anchor_gate * align)[:, None, :]
+
+    def forward(self, pose: torch.Tensor, identity: torch.Tensor) -> torch.Tensor:
+        """``pose (B, V, 21)`` with its base and ``identity (B, V, 6)`` -> ``(B, V, 3)``."""
+        return self.deform(pose, self.style(identity))

@@ -1,0 +1,163 @@
+"""The residual model (sst_core.residual) and its base (sst_core.arap.RotationTransfer)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from sst_core import arap
+from sst_core.arap import BODY_AREA_M2, PULL_LENGTH, ArapFit, RotationTransfer
+from sst_core.checkpoint import load_checkpoint, read_checkpoint
+from sst_core.corpus import Corpus
+from sst_core.frames import rotation_z
+from sst_core.geometry import mesh_edges
+from sst_core.model import PRESETS, ModelConfig
+from sst_core.residual import BaseResidual
+from sst_core.train import TrainConfig, Trainer, make_batch
+from sst_core.transfer import run_model
+
+
+def _triplets(corpus_path, count=3):
+    corpus = Corpus(corpus_path)
+    return corpus, corpus.eval_triplets("val_unseen_identity", count)
+
+
+def _uniform(vertices, faces, min_weight=arap.MIN_WEIGHT):
+    edges = mesh_edges(np.asarray(faces)).numpy()
+    return edges, np.ones(len(edges))
+
+
+def test_rotation_transfer_is_the_first_arap_step_with_unit_weights(tiny_corpus, monkeypatch):
+    corpus, t = _triplets(tiny_corpus, 2)
+    faces = np.asarray(corpus.faces)
+    fast = RotationTransfer(faces, corpus.n_vertices)(t.identity.numpy(), t.pose.numpy())
+    monkeypatch.setattr(arap, "cotangent_weights", _uniform)
+    for b in range(2):
+        p = t.identity[b].double().numpy()
+        area = (
+            0.5
+            * np.linalg.norm(
+                np.cross(p[faces[:, 1]] - p[faces[:, 0]], p[faces[:, 2]] - p[faces[:, 0]]), axis=1
+            ).sum()
+        )
+        # the same lambda: ArapFit's 2 A / V / l^2 with A the identity's own area
+        pull = PULL_LENGTH * math.sqrt(area / BODY_AREA_M2)
+        slow = ArapFit(p, faces, pull_length=pull, max_iter=1).fit(t.pose[b : b + 1].numpy())
+        np.testing.assert_allclose(fast[b], slow.verts[0], atol=1e-7)
+
+
+def test_rotation_transfer_reproduces_a_rigidly_moved_identity(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 1)
+    p = t.identity[0].double()
+    rot = torch.as_tensor(
+        [[0.36, 0.48, -0.8], [-0.8, 0.6, 0.0], [0.48, 0.64, 0.6]], dtype=torch.float64
+    )  # a proper rotation, not about Z only
+    moved = p @ rot.T + torch.tensor([0.3, -1.2, 0.7], dtype=torch.float64)
+    out = RotationTransfer(corpus.faces, corpus.n_vertices)(p[None].numpy(), moved[None].numpy())
+    np.testing.assert_allclose(out[0], moved.numpy(), atol=1e-9)
+
+
+def test_rotation_transfer_broadcasts_one_identity_and_stands_on_the_floor(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 3)
+    transfer = RotationTransfer(corpus.faces, corpus.n_vertices)
+    one = t.identity[:1].numpy()
+    together = transfer(one, t.pose.numpy())
+    apart = np.concatenate([transfer(one, t.pose[b : b + 1].numpy()) for b in range(3)])
+    np.testing.assert_allclose(together, apart, atol=1e-12)
+    np.testing.assert_allclose(together[..., 2].min(1), t.pose[..., 2].amin(1).numpy(), atol=1e-6)
+    # the base is the identity's build in the pose: far nearer the truth than the pose is
+    centred = lambda x: x - x.mean(1, keepdims=True)  # noqa: E731
+    gt, own = t.gt.numpy(), transfer(t.identity.numpy(), t.pose.numpy())
+    base_err = np.sqrt(((centred(own) - centred(gt)) ** 2).sum(-1).mean())
+    copy_err = np.sqrt(((centred(t.pose.numpy()) - centred(gt)) ** 2).sum(-1).mean())
+    assert base_err < 0.6 * copy_err
+
+
+def test_residual_model_needs_normals():
+    with pytest.raises(ValueError, match="normals"):
+        BaseResidual(PRESETS["tiny"])
+
+
+def _model(seed=0, trained=False) -> BaseResidual:
+    torch.manual_seed(seed)
+    model = BaseResidual(ModelConfig(**{**PRESETS["tiny"].to_dict(), "normals": True}))
+    if trained:  # non-zero heads, so offsets and shift are not zero
+        nn.init.normal_(model.head.weight, std=0.2)
+        nn.init.normal_(model.placement[-1].weight, std=0.2)
+        nn.init.normal_(model.placement[-1].bias, std=0.05)
+        nn.init.normal_(model.anchor.weight, std=0.5)
+        nn.init.normal_(model.anchor_gate, std=0.5)
+    return model.eval()
+
+
+def test_untrained_residual_model_answers_its_base(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 3)
+    with torch.no_grad():
+        out = run_model(_model(), t.pose, t.identity, corpus.faces)
+    base = RotationTransfer(corpus.faces, corpus.n_vertices)(t.identity.numpy(), t.pose.numpy())
+    np.testing.assert_allclose(out.numpy(), base, atol=2e-5)  # float32 frames, both ways
+
+
+def test_residual_output_follows_moved_and_turned_inputs(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 2)
+    model = _model(trained=True)
+    with torch.no_grad():
+        out = run_model(model, t.pose, t.identity, corpus.faces)
+        turn = rotation_z(torch.tensor([0.9, 2.5]))
+        shift = torch.tensor([[[1.5, -2.0, 0.4]], [[-0.7, 0.2, -0.9]]])
+        moved = run_model(
+            model, t.pose @ turn.transpose(1, 2) + shift, t.identity + 3.0, corpus.faces
+        )
+    assert float((out - t.pose).norm(dim=-1).mean()) > 0.01  # the heads do act
+    torch.testing.assert_close(moved, out @ turn.transpose(1, 2) + shift, atol=2e-4, rtol=0)
+
+
+def test_make_batch_appends_the_base_of_whole_meshes(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 2)
+    model, faces = _model(), torch.as_tensor(corpus.faces)
+    edges = mesh_edges(corpus.faces)
+    whole = make_batch(
+        t, edges, 0, torch.Generator().manual_seed(0), "cpu", faces, base=model.with_base
+    )
+    sub = make_batch(
+        t, edges, 64, torch.Generator().manual_seed(0), "cpu", faces, base=model.with_base
+    )
+    assert whole.pose.shape == (2, corpus.n_vertices, 21) and sub.pose.shape[-1] == 21
+    index = torch.unique(
+        edges[torch.randperm(len(edges), generator=torch.Generator().manual_seed(0))[:32]]
+    )
+    torch.testing.assert_close(sub.pose, whole.pose[:, index])
+
+
+def _config(corpus, out, **overrides) -> TrainConfig:
+    values = dict(corpus=str(corpus), out=str(out), preset="tiny", method="sst_residual",
+                  steps=4, batch=2, max_vertices=128, warmup=2, dist_vertices=64,
+                  val_every=1000, val_triplets=2, ckpt_every=2, log_every=1, threads=1)  # fmt: skip
+    values.update(overrides)
+    return TrainConfig(**values)
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads():
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_residual_training_saves_loads_and_resumes_exactly(tiny_corpus, tmp_path):
+    straight, staged = tmp_path / "straight", tmp_path / "staged"
+    Trainer(_config(tiny_corpus, straight)).fit(progress=False)
+    Trainer(_config(tiny_corpus, staged, stop_at=2)).fit(progress=False)
+    Trainer(_config(tiny_corpus, staged)).fit(resume=True, progress=False)
+    a, b = read_checkpoint(straight / "last.pt"), read_checkpoint(staged / "last.pt")
+    assert a["method"] == "sst_residual" and a["step"] == b["step"] == 4
+    for k, v in a["generator"].items():  # the batch drawn ahead is drawn again on resume
+        torch.testing.assert_close(b["generator"][k], v, rtol=1e-6, atol=1e-7)
+    model = load_checkpoint(straight / "last.pt")
+    assert isinstance(model, BaseResidual)
+    corpus, t = _triplets(tiny_corpus, 2)
+    with torch.no_grad():
+        out = run_model(model, t.pose, t.identity, corpus.faces)
+    assert torch.isfinite(out).all()
