@@ -380,11 +380,11 @@ class RotationTransfer:
     identity. This is the base the residual network (:mod:`sst_core.residual`) corrects,
     and training draws a new identity mesh for almost every pair.
 
-    On the first 12 triplets of the corpus's validation splits (centred RMSE, mm;
-    ``bench/bench_arap.py`` gives the cotangent figures) the uniform weights are within
-    1 mm of the cotangent ones on val_unseen_identity, val_unseen_motion and
-    val_posed_identity, and 7 mm worse on the detail identities, whose garments make the
-    triangles uneven.
+    On the first 16 triplets of each validation split (``bench/bench_base.py``,
+    ``bench/results/bench_base.txt``) the centred RMSE with uniform weights is within
+    1.3 mm of the cotangent one on the four body splits (better on two of them) and
+    7.6 mm worse on the detail identities, whose garments make the triangles uneven; a
+    pair with an unseen identity costs 6 to 16 times less.
 
     ``lambda = 2 * BODY_AREA_M2 / V / PULL_LENGTH**2``, the pull of :class:`ArapFit` for a
     body's area: it only anchors the centroid, which equals the source's. The result is
