@@ -65,7 +65,7 @@ def plot_curves(log_path, png_path) -> None:
 
 
 def plot_study(runs: dict, png_path, splits=("val_unseen_identity", "val_random_pose",
-               "val_posed_identity")) -> None:  # fmt: skip
+               "val_posed_identity"), minutes: float = 0.0, smooth: int = 10) -> None:  # fmt: skip
     """Validation RMSE against training wall time for several runs, one panel per split.
 
     Parameters
@@ -76,16 +76,37 @@ def plot_study(runs: dict, png_path, splits=("val_unseen_identity", "val_random_
         PNG to write.
     splits : tuple of str
         Splits to plot.
+    minutes : float
+        With a value, a first panel shows each run's training reconstruction error (the
+        root of its ``rec`` loss, mm, a moving mean over ``smooth`` log lines) up to
+        this wall time, and every panel stops there.
+    smooth : int
+        Log lines per moving mean.
     """
     plt = _pyplot()
-    fig, axes = plt.subplots(1, len(splits), figsize=(4.2 * len(splits), 3.6), sharey=False)
+    panels = len(splits) + bool(minutes)
+    fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 3.6), sharey=False)
+    val_axes = axes[1:] if minutes else axes
     for label, log_path in runs.items():
-        val = [r for r in read_log(log_path) if "val" in r]
-        minutes = [r["time_s"] / 60.0 for r in val]
-        for ax, split in zip(axes, splits):
-            ax.plot(minutes, [1000 * r["val"][split]["rmse_m"] for r in val], marker=".",
-                    label=label)  # fmt: skip
-    for ax, split in zip(axes, splits):
+        records = read_log(log_path)
+        if minutes:
+            records = [r for r in records if r["time_s"] <= 60.0 * minutes]
+            train = [r for r in records if "rec" in r]
+            rec = [r["rec"] for r in train]
+            windows = [rec[max(0, i - smooth + 1) : i + 1] for i in range(len(rec))]
+            mean = [sum(w) / len(w) for w in windows]
+            axes[0].plot([r["time_s"] / 60.0 for r in train], [10.0 * m**0.5 for m in mean],
+                         lw=0.9, label=label)  # fmt: skip
+        val = [r for r in records if "val" in r]
+        for ax, split in zip(val_axes, splits):
+            rmse_mm = [1000 * r["val"][split]["rmse_m"] for r in val]
+            ax.plot([r["time_s"] / 60.0 for r in val], rmse_mm, marker="o", label=label)
+    if minutes:
+        axes[0].set_title(f"training RMSE (root of rec, mean of {smooth} lines)", fontsize=9)
+        axes[0].set_xlabel("training wall time (min)")
+        axes[0].set_ylabel("RMSE (mm)")
+        axes[0].grid(alpha=0.3)
+    for ax, split in zip(val_axes, splits):
         ax.set_title(split, fontsize=9)
         ax.set_xlabel("training wall time (min)")
         ax.set_ylabel("RMSE (mm)")
