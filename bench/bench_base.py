@@ -6,7 +6,11 @@ every edge 1 and factorises once per topology, :class:`sst_core.arap.ArapFit` we
 cotangents and factorises per identity. Per split: RMSE raw and centred (each mesh on
 its own centroid), mean over the first ``--count`` triplets, and the time per pair
 including the factorisation an unseen identity needs (training draws a new identity
-mesh for almost every pair), measured in the same run::
+mesh for almost every pair), measured in the same run. Two more tables follow: the
+uniform transfer with 1, 2 and 4 local-global iterations, and how much of its raw error
+is placement: the base moved across the floor so that the ~400 vertices within 15 cm of
+anny's root joint (in the target's rest shape) coincide on average with the pose's, an
+oracle that knows anny's rig (the model may not use it: it must work on any topology)::
 
     python bench/bench_base.py --corpus corpus --count 16
 """
@@ -20,11 +24,43 @@ import numpy as np
 from bench_arap import errors
 from harness import machine
 
-from sst_core.arap import ArapFit, RotationTransfer
+from sst_core.arap import ArapFit, RotationTransfer, best_rotations
 from sst_core.corpus import Corpus
 
 SPLITS = ("val_unseen_identity", "val_unseen_motion", "val_random_pose",
           "val_posed_identity", "detail")  # fmt: skip
+
+
+ANCHOR_RADIUS = 0.15  # m around anny's root joint, for the placement oracle
+
+
+def iterated(transfer: RotationTransfer, identity, pose, iterations: int) -> np.ndarray:
+    """``transfer`` with its local and global steps repeated (rotations refit to the result)."""
+    p, s = np.asarray(identity, np.float64), np.asarray(pose, np.float64)
+    b, n, h = s.shape[0], transfer.n_vertices, len(transfer.src)
+    e = np.broadcast_to(p[:, transfer.src] - p[:, transfer.dst], (b, h, 3))
+    x = s.copy()
+    for _ in range(iterations):
+        d = x[:, transfer.src] - x[:, transfer.dst]
+        outer = (e[..., :, None] * d[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
+        cov = (transfer.gather @ outer).reshape(n, b, 3, 3).transpose(1, 0, 2, 3)
+        rot = best_rotations(cov)
+        r = np.einsum("bhij,bhj->hbi", rot[:, transfer.src], e).reshape(h, 3 * b)
+        rhs = transfer.d_t @ r + transfer.lam * s.transpose(1, 0, 2).reshape(n, 3 * b)
+        x = transfer.solve(rhs).reshape(n, b, 3).transpose(1, 0, 2)
+    x[..., 2] += (s[..., 2].min(axis=1) - x[..., 2].min(axis=1))[:, None]
+    return x
+
+
+def anchored(corpus: Corpus, triplets, base: np.ndarray) -> np.ndarray:
+    """The placement oracle: ``base`` moved across the floor onto the pose at anny's root."""
+    rest = corpus.rest_shape(triplets.target)
+    out = base.copy()
+    for k in range(len(base)):
+        root = rest.bone_poses[k, 0, :3, 3].double().numpy()
+        near = np.linalg.norm(rest.vertices[k].double().numpy() - root, axis=1) < ANCHOR_RADIUS
+        out[k, :, :2] += (triplets.pose[k, near, :2].double().numpy() - base[k, near, :2]).mean(0)
+    return out
 
 
 def main() -> None:
@@ -40,6 +76,7 @@ def main() -> None:
     print(f"RotationTransfer factorisation, once per topology: {time.perf_counter() - start:.2f} s")
     print(f"{'split':<20} {'cotangent raw/centred':>22} {'ms/pair':>8} "
           f"{'uniform raw/centred':>20} {'ms/pair':>8} {'speed-up':>8}")  # fmt: skip
+    rows = {}
     for split in SPLITS:
         t = corpus.eval_triplets(split, args.count)
         gt = t.gt.numpy()
@@ -59,6 +96,17 @@ def main() -> None:
         print(f"{split:<20} {1000 * cr:>10.1f} / {1000 * cc:>5.1f} mm {1000 * cot_s / n:>8.0f} "
               f"{1000 * ur:>8.1f} / {1000 * uc:>5.1f} mm {1000 * uni_s / n:>8.0f} "
               f"{cot_s / uni_s:>7.1f}x")  # fmt: skip
+        rows[split] = (t, np.stack(uni))
+    print(f"\n{'split':<20} {'raw/centred, 1 iteration':>25} {'2':>16} {'4':>16}")
+    for split, (t, _) in rows.items():
+        runs = [iterated(uniform, t.identity.numpy(), t.pose.numpy(), k) for k in (1, 2, 4)]
+        cells = [errors(x, t.gt.numpy()) for x in runs]
+        print(f"{split:<20} " + " ".join(f"{1000 * r:>8.1f} / {1000 * c:>5.1f}" for r, c in cells))
+    print(f"\n{'split':<20} {'base raw':>9} {'anchored at the root (oracle)':>30} {'centred':>8}")
+    for split, (t, base) in rows.items():
+        raw, cen = errors(base, t.gt.numpy())
+        fixed, _ = errors(anchored(corpus, t, base), t.gt.numpy())
+        print(f"{split:<20} {1000 * raw:>9.1f} {1000 * fixed:>30.1f} {1000 * cen:>8.1f}")
 
 
 if __name__ == "__main__":
