@@ -41,7 +41,7 @@ def _model(method, preset="tiny", seed=0, dtype=torch.float32):
 
 
 def test_registered_by_name():
-    assert {"sst", "sst_absolute", *NPTS, "copy_input"} == set(GENERATORS)
+    assert {"sst", "sst_residual", "sst_absolute", *NPTS, "copy_input"} == set(GENERATORS)
     assert isinstance(build_generator("npt", PRESETS["tiny"]), NeuralPoseTransfer)
     assert isinstance(build_generator("npt_maxpool", PRESETS["tiny"]), NeuralPoseTransferMaxPool)
     assert isinstance(build_generator("copy_input", PRESETS["tiny"]), CopyInput)

@@ -68,3 +68,18 @@ def test_moved_and_turned_inputs_give_the_same_transfer(demo):
     other = rotation_z(torch.tensor([-0.6]))[0].numpy().T
     turned = sst_core.transfer(model, identity @ other, seq @ turn, faces=faces)
     assert np.abs(turned - out @ turn).max() < 1e-4
+
+
+def test_beats_its_own_geometric_base_on_the_demo(demo):
+    """Training earned its keep: the shipped model is better than the base it corrects."""
+    from sst_core.residual import BaseResidual
+
+    model = sst_core.load_pretrained()
+    assert isinstance(model, BaseResidual)
+    base_only = BaseResidual(model.config).eval()  # every head at zero: the base alone
+    seq, identity, faces = demo["seq"][::6], demo["identity"], demo["faces"]
+    gt = demo["gt"][::6]
+    ours = float(np.mean(rmse(sst_core.transfer(model, identity, seq, faces=faces), gt)))
+    base = float(np.mean(rmse(sst_core.transfer(base_only, identity, seq, faces=faces), gt)))
+    print(f"demo RMSE, every 6th frame: model {ours * 1000:.1f} mm, its base {base * 1000:.1f} mm")
+    assert ours <= 0.8 * base
