@@ -24,7 +24,7 @@ import numpy as np
 from bench_arap import errors
 from harness import machine
 
-from sst_core.arap import ArapFit, RotationTransfer, best_rotations
+from sst_core.arap import ArapFit, RotationTransfer
 from sst_core.corpus import Corpus
 
 SPLITS = ("val_unseen_identity", "val_unseen_motion", "val_random_pose",
@@ -32,24 +32,6 @@ SPLITS = ("val_unseen_identity", "val_unseen_motion", "val_random_pose",
 
 
 ANCHOR_RADIUS = 0.15  # m around anny's root joint, for the placement oracle
-
-
-def iterated(transfer: RotationTransfer, identity, pose, iterations: int) -> np.ndarray:
-    """``transfer`` with its local and global steps repeated (rotations refit to the result)."""
-    p, s = np.asarray(identity, np.float64), np.asarray(pose, np.float64)
-    b, n, h = s.shape[0], transfer.n_vertices, len(transfer.src)
-    e = np.broadcast_to(p[:, transfer.src] - p[:, transfer.dst], (b, h, 3))
-    x = s.copy()
-    for _ in range(iterations):
-        d = x[:, transfer.src] - x[:, transfer.dst]
-        outer = (e[..., :, None] * d[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
-        cov = (transfer.gather @ outer).reshape(n, b, 3, 3).transpose(1, 0, 2, 3)
-        rot = best_rotations(cov)
-        r = np.einsum("bhij,bhj->hbi", rot[:, transfer.src], e).reshape(h, 3 * b)
-        rhs = transfer.d_t @ r + transfer.lam * s.transpose(1, 0, 2).reshape(n, 3 * b)
-        x = transfer.solve(rhs).reshape(n, b, 3).transpose(1, 0, 2)
-    x[..., 2] += (s[..., 2].min(axis=1) - x[..., 2].min(axis=1))[:, None]
-    return x
 
 
 def anchored(corpus: Corpus, triplets, base: np.ndarray) -> np.ndarray:
@@ -99,7 +81,7 @@ def main() -> None:
         rows[split] = (t, np.stack(uni))
     print(f"\n{'split':<20} {'raw/centred, 1 iteration':>25} {'2':>16} {'4':>16}")
     for split, (t, _) in rows.items():
-        runs = [iterated(uniform, t.identity.numpy(), t.pose.numpy(), k) for k in (1, 2, 4)]
+        runs = [uniform(t.identity.numpy(), t.pose.numpy(), iterations=k) for k in (1, 2, 4)]
         cells = [errors(x, t.gt.numpy()) for x in runs]
         print(f"{split:<20} " + " ".join(f"{1000 * r:>8.1f} / {1000 * c:>5.1f}" for r, c in cells))
     print(f"\n{'split':<20} {'base raw':>9} {'anchored at the root (oracle)':>30} {'centred':>8}")

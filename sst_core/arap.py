@@ -414,22 +414,30 @@ class RotationTransfer:
         self.solve = spla.splu(system, permc_spec="MMD_AT_PLUS_A").solve
         self.n_vertices = n
 
-    def __call__(self, identity: np.ndarray, pose: np.ndarray, rotations: bool = False):
+    def __call__(
+        self, identity: np.ndarray, pose: np.ndarray, rotations: bool = False, iterations: int = 1
+    ):  # fmt: skip
         """The identity ``(B or 1, V, 3)`` turned into each pose ``(B, V, 3)``.
 
         Returns ``(B, V, 3)``, or with ``rotations`` also the per-vertex rotations
-        ``(B, V, 3, 3)`` from the identity's 1-rings to the pose's.
+        ``(B, V, 3, 3)`` from the identity's 1-rings to the pose's. ``iterations`` above
+        1 refits the rotations to the result and solves again (ARAP's local-global
+        steps with this matrix; ``bench/bench_base.py`` measures them).
         """
+        if iterations < 1:
+            raise ValueError(f"iterations must be at least 1, got {iterations}")
         p = np.asarray(identity, dtype=np.float64)
         s = np.asarray(pose, dtype=np.float64)
         b, n, h = s.shape[0], self.n_vertices, len(self.src)
         e = np.broadcast_to(p[:, self.src] - p[:, self.dst], (b, h, 3))  # identity edges
-        d = s[:, self.src] - s[:, self.dst]  # (B, H, 3) source edges
-        outer = (e[..., :, None] * d[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
-        cov = (self.gather @ outer).reshape(n, b, 3, 3).transpose(1, 0, 2, 3)  # (B, V, 3, 3)
-        rot = best_rotations(cov)  # (B, V, 3, 3)
-        r = np.einsum("bhij,bhj->hbi", rot[:, self.src], e).reshape(h, 3 * b)  # R_src e
-        rhs = self.d_t @ r + self.lam * s.transpose(1, 0, 2).reshape(n, 3 * b)
-        x = self.solve(rhs).reshape(n, b, 3).transpose(1, 0, 2)  # (B, V, 3)
+        x = s
+        for _ in range(iterations):
+            d = x[:, self.src] - x[:, self.dst]  # (B, H, 3) edges of the pose, then the fit
+            outer = (e[..., :, None] * d[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
+            cov = (self.gather @ outer).reshape(n, b, 3, 3).transpose(1, 0, 2, 3)  # (B, V, 3, 3)
+            rot = best_rotations(cov)  # (B, V, 3, 3)
+            r = np.einsum("bhij,bhj->hbi", rot[:, self.src], e).reshape(h, 3 * b)  # R_src e
+            rhs = self.d_t @ r + self.lam * s.transpose(1, 0, 2).reshape(n, 3 * b)
+            x = self.solve(rhs).reshape(n, b, 3).transpose(1, 0, 2)  # (B, V, 3)
         x[..., 2] += (s[..., 2].min(axis=1) - x[..., 2].min(axis=1))[:, None]
         return (x, rot) if rotations else x

@@ -52,3 +52,13 @@ def tiny_example(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("example") / "walk"
     return export_example(out, "train_00", "walk", "val_tall", "notoes_collapse5pc", frames=6)
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads():
+    """The trainer sets torch's thread count process-wide; put it back after each test."""
+    import torch
+
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)

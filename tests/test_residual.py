@@ -139,13 +139,6 @@ def _config(corpus, out, **overrides) -> TrainConfig:
     return TrainConfig(**values)
 
 
-@pytest.fixture(autouse=True)
-def _restore_threads():
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
-
-
 def test_residual_training_saves_loads_and_resumes_exactly(tiny_corpus, tmp_path):
     straight, staged = tmp_path / "straight", tmp_path / "staged"
     Trainer(_config(tiny_corpus, straight)).fit(progress=False)
@@ -161,3 +154,15 @@ def test_residual_training_saves_loads_and_resumes_exactly(tiny_corpus, tmp_path
     with torch.no_grad():
         out = run_model(model, t.pose, t.identity, corpus.faces)
     assert torch.isfinite(out).all()
+
+
+def test_rotation_transfer_iterations_refit_and_refuse_zero(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 2)
+    transfer = RotationTransfer(corpus.faces, corpus.n_vertices)
+    pose = t.pose.double().numpy()
+    before = pose.copy()
+    one, two = (transfer(t.identity.numpy(), pose, iterations=k) for k in (1, 2))
+    assert np.abs(two - one).max() > 1e-4  # the second local step sees the fit, not the pose
+    np.testing.assert_array_equal(pose, before)  # the caller's array is left as it was
+    with pytest.raises(ValueError, match="at least 1"):
+        transfer(t.identity.numpy(), pose, iterations=0)

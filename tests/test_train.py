@@ -47,14 +47,6 @@ def _config(corpus, out, **overrides) -> TrainConfig:
     return TrainConfig(**values)
 
 
-@pytest.fixture(autouse=True)
-def _restore_threads():
-    """The trainer sets torch's thread count process-wide; put it back afterwards."""
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
-
-
 def _ids(params) -> set:
     return {id(p) for p in params}
 
