@@ -170,13 +170,18 @@ class Generator(nn.Module):
         identity = identity.transpose(1, 2)  # (B, C_in, V)
         return [block.modulation(identity) for block in self.blocks]
 
-    def offsets(self, features: torch.Tensor, style: list) -> torch.Tensor:
-        """Decoder: features ``(B, C, V)`` and a :meth:`style` -> offsets ``(B, V, 3)``."""
+    def decode(self, features: torch.Tensor, style: list) -> torch.Tensor:
+        """The decoder's stages: features ``(B, C, V)`` and a :meth:`style` -> ``(B, C', V)``."""
         x = features
         for conv, norm, block, modulation in zip(
             self.stage_convs, self.stage_norms, self.blocks, style
         ):
             x = block(norm(conv(x)), modulation)
+        return x
+
+    def offsets(self, features: torch.Tensor, style: list) -> torch.Tensor:
+        """Decoder and head: features ``(B, C, V)`` and a :meth:`style` -> ``(B, V, 3)``."""
+        x = self.decode(features, style)
         return self.config.output_scale * torch.tanh(self.head(x)).transpose(1, 2)
 
     def forward(self, pose: torch.Tensor, identity: torch.Tensor) -> torch.Tensor:

@@ -147,11 +147,7 @@ class BaseResidual(Generator):
         base = inputs[..., c : c + 3]
         rotation = inputs[..., 2 * c :].unflatten(-1, (3, 3))  # (B, V, 3, 3)
         features = self.features(inputs)  # (B, C, V)
-        x = features
-        for conv, norm, block, modulation in zip(
-            self.stage_convs, self.stage_norms, self.blocks, style.modulations
-        ):
-            x = block(norm(conv(x)), modulation)
+        x = self.decode(features, style.modulations)  # (B, C', V)
         local = self.config.output_scale * torch.tanh(self.head(x)).transpose(1, 2)
         offsets = (rotation @ local[..., None])[..., 0]  # (B, V, 3), turned with the 1-ring
         # where the pose and the base should coincide: a learnt weighting of the vertices
