@@ -413,6 +413,10 @@ class RotationTransfer:
         system = (d.T @ d + self.lam * sp.identity(n)).tocsc()
         self.solve = spla.splu(system, permc_spec="MMD_AT_PLUS_A").solve
         self.n_vertices = n
+        degree = np.bincount(self.src, minlength=n).astype(np.float64)
+        adjacency = sp.csr_matrix((np.ones(h), (self.src, self.dst)), shape=(n, n))
+        # each vertex's 1-ring mean, for smoothing fields over the mesh (V, V)
+        self.neighbour_mean = (sp.diags(1.0 / np.maximum(degree, 1.0)) @ adjacency).tocsr()
 
     def __call__(
         self, identity: np.ndarray, pose: np.ndarray, rotations: bool = False, iterations: int = 1

@@ -37,6 +37,7 @@ whole meshes in their canonical frames, before any subset is cut.
 from __future__ import annotations
 
 import dataclasses
+import weakref
 
 import numpy as np
 import torch
@@ -48,6 +49,9 @@ from sst_core.model import Generator, ModelConfig
 
 CODE = 128  # width of the identity's pooled code and of the placement MLP
 BASE_CHANNELS = 21  # per vertex: pose xyz + normal, base xyz + normal, 1-ring rotation
+# the correction of a whole mesh is diffused over this length before it is added
+# (:meth:`BaseResidual.smooth_correction`); 40 steps on anny's 12,272-vertex topology
+SMOOTHING_LENGTH_M = 0.07
 
 
 @dataclasses.dataclass
@@ -96,6 +100,8 @@ class BaseResidual(Generator):
         nn.init.zeros_(self.anchor.bias)
         self.anchor_gate = nn.Parameter(torch.ones(3))  # per axis
         self._transfers: dict = {}
+        # each topology's 1-ring mean as a torch tensor, per (dtype, device)
+        self._operators = weakref.WeakKeyDictionary()
 
     # -- the base -----------------------------------------------------------------------
     def transfer_for(self, faces: torch.Tensor, n_vertices: int) -> RotationTransfer:
@@ -134,6 +140,50 @@ class BaseResidual(Generator):
         base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
         rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
         return torch.cat([pose, base, vertex_normals(base, faces), rot], dim=-1)
+
+    def smooth_correction(self, out: torch.Tensor, inputs: torch.Tensor, faces) -> torch.Tensor:
+        """The output of whole meshes with its correction ``out - base`` diffused.
+
+        The network answers each vertex on its own (training sees vertex subsets), so
+        its correction carries vertex-to-vertex noise: faint seams and lumps on a
+        smooth body. Diffusing it over :data:`SMOOTHING_LENGTH_M` along the surface
+        (each step moves every vertex's correction halfway to its 1-ring's mean) keeps
+        the base's own detail and the correction's global shift: a constant is kept
+        exactly. The number of steps follows from the base's mean edge length, so the
+        length is the same on any topology. Differentiable in ``out``.
+
+        Parameters
+        ----------
+        out : torch.Tensor
+            :meth:`deform`'s output, ``(B, V, 3)``.
+        inputs : torch.Tensor
+            The inputs it was computed from (:meth:`with_base`), ``(B, V, 21)``.
+        faces : torch.Tensor
+            ``(F, 3)`` int64.
+        """
+        c = self.config.in_channels
+        base = inputs[..., c : c + 3]
+        faces = torch.as_tensor(faces, dtype=torch.int64, device=out.device)
+        transfer = self.transfer_for(faces, out.shape[1])
+        src = torch.as_tensor(transfer.src, device=base.device)
+        dst = torch.as_tensor(transfer.dst, device=base.device)
+        edge = float((base[:, src] - base[:, dst]).norm(dim=-1).mean())
+        steps = int(round((SMOOTHING_LENGTH_M / max(edge, 1e-9)) ** 2))
+        cached = self._operators.setdefault(transfer, {})
+        operator = cached.get((out.dtype, out.device))
+        if operator is None:
+            mean = transfer.neighbour_mean.tocoo()
+            indices = torch.as_tensor(np.stack([mean.row, mean.col]), dtype=torch.int64)
+            values = torch.as_tensor(mean.data, dtype=out.dtype)
+            operator = torch.sparse_coo_tensor(
+                indices, values, mean.shape, device=out.device, check_invariants=True
+            ).coalesce()
+            cached[(out.dtype, out.device)] = operator
+        b, n, _ = out.shape
+        x = (out - base).transpose(0, 1).reshape(n, 3 * b)  # (V, 3B)
+        for _ in range(steps):
+            x = 0.5 * (x + torch.sparse.mm(operator, x))
+        return base + x.reshape(n, b, 3).transpose(0, 1)
 
     # -- the network --------------------------------------------------------------------
     def style(self, identity: torch.Tensor) -> ResidualStyle:

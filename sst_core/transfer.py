@@ -108,6 +108,8 @@ def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch
         out = fast_deform(model, inputs, prepared.style)
     else:
         out = model.deform(inputs, prepared.style)
+    if getattr(model, "reads_base", False):
+        out = model.smooth_correction(out, inputs, prepared.faces)
     return frame.to_world(out.to(pose.dtype))
 
 

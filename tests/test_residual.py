@@ -166,3 +166,45 @@ def test_rotation_transfer_iterations_refit_and_refuse_zero(tiny_corpus):
     np.testing.assert_array_equal(pose, before)  # the caller's array is left as it was
     with pytest.raises(ValueError, match="at least 1"):
         transfer(t.identity.numpy(), pose, iterations=0)
+
+
+def _inputs_of(model, corpus, t):
+    """Canonical-free inputs for smooth_correction: the pose, with its base appended."""
+    pose = torch.cat([t.pose, torch.zeros_like(t.pose)], dim=-1)  # normals unused here
+    return model.with_base(pose, t.identity, corpus.faces)
+
+
+def test_smoothing_keeps_a_constant_correction_and_removes_noise(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 2)
+    model = _model()
+    inputs = _inputs_of(model, corpus, t)
+    base = inputs[..., 6:9]
+    shift = torch.tensor([[[0.03, -0.02, 0.05]], [[-0.01, 0.04, 0.0]]])
+    kept = model.smooth_correction(base + shift, inputs, corpus.faces)
+    torch.testing.assert_close(kept, base + shift, atol=1e-6, rtol=0)
+    noise = 0.01 * torch.randn(base.shape, generator=torch.Generator().manual_seed(0))
+    smoothed = model.smooth_correction(base + shift + noise, inputs, corpus.faces) - base
+    edges = mesh_edges(np.asarray(corpus.faces))
+
+    def roughness(field):  # mean squared difference across the mesh's edges
+        return float(((field[:, edges[:, 0]] - field[:, edges[:, 1]]) ** 2).sum(-1).mean())
+
+    assert roughness(smoothed) < 0.3 * roughness(noise)  # 2 steps on this coarse mesh
+    # the mean is kept (a uniform mesh keeps it nearly: the diffusion is not symmetric)
+    torch.testing.assert_close(smoothed.mean(1), (shift + noise).mean(1), atol=1e-3, rtol=0)
+
+
+def test_smoothing_steps_follow_the_mesh_size_and_carry_gradients(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 1)
+    model = _model()
+    inputs = _inputs_of(model, corpus, t)
+    base = inputs[..., 6:9]
+    noise = 0.01 * torch.randn(base.shape, generator=torch.Generator().manual_seed(1))
+    # a body 100 times larger has edges far longer than the smoothing length: no step
+    huge = inputs.clone()
+    huge[..., 6:9] = 100.0 * base
+    out = model.smooth_correction(100.0 * base + noise, huge, corpus.faces)
+    torch.testing.assert_close(out, 100.0 * base + noise, atol=1e-4, rtol=0)
+    wanted = (base + noise).requires_grad_(True)
+    model.smooth_correction(wanted, inputs, corpus.faces).square().sum().backward()
+    assert wanted.grad is not None and float(wanted.grad.abs().sum()) > 0
