@@ -37,7 +37,6 @@ whole meshes in their canonical frames, before any subset is cut.
 from __future__ import annotations
 
 import dataclasses
-import weakref
 
 import numpy as np
 import torch
@@ -70,6 +69,32 @@ class ResidualStyle:
     code: torch.Tensor
 
 
+class _Diffuse(torch.autograd.Function):
+    """``steps`` times ``x <- (x + W x) / 2`` with a scipy sparse ``W (V, V)`` on ``x (V, C)``.
+
+    SciPy's sparse products are several times faster than torch's on the CPU; the
+    backward pass applies the transposed steps.
+    """
+
+    @staticmethod
+    def forward(ctx, x, operator, steps):
+        ctx.operator, ctx.steps = operator, steps
+        return _diffuse(x, operator, steps)
+
+    @staticmethod
+    def backward(ctx, grad):
+        return _diffuse(grad, ctx.operator.T.tocsr(), ctx.steps), None, None
+
+
+def _diffuse(x: torch.Tensor, operator, steps: int) -> torch.Tensor:
+    if steps == 0:
+        return x.clone()
+    y = x.detach().cpu().double().numpy()
+    for _ in range(steps):
+        y = 0.5 * (y + operator @ y)
+    return torch.as_tensor(y, dtype=x.dtype).to(x.device)
+
+
 class BaseResidual(Generator):
     """The paper's generator, correcting a rotation-transfer base (module docstring).
 
@@ -100,8 +125,6 @@ class BaseResidual(Generator):
         nn.init.zeros_(self.anchor.bias)
         self.anchor_gate = nn.Parameter(torch.ones(3))  # per axis
         self._transfers: dict = {}
-        # each topology's 1-ring mean as a torch tensor, per (dtype, device)
-        self._operators = weakref.WeakKeyDictionary()
 
     # -- the base -----------------------------------------------------------------------
     def transfer_for(self, faces: torch.Tensor, n_vertices: int) -> RotationTransfer:
@@ -169,20 +192,9 @@ class BaseResidual(Generator):
         dst = torch.as_tensor(transfer.dst, device=base.device)
         edge = float((base[:, src] - base[:, dst]).norm(dim=-1).mean())
         steps = int(round((SMOOTHING_LENGTH_M / max(edge, 1e-9)) ** 2))
-        cached = self._operators.setdefault(transfer, {})
-        operator = cached.get((out.dtype, out.device))
-        if operator is None:
-            mean = transfer.neighbour_mean.tocoo()
-            indices = torch.as_tensor(np.stack([mean.row, mean.col]), dtype=torch.int64)
-            values = torch.as_tensor(mean.data, dtype=out.dtype)
-            operator = torch.sparse_coo_tensor(
-                indices, values, mean.shape, device=out.device, check_invariants=True
-            ).coalesce()
-            cached[(out.dtype, out.device)] = operator
         b, n, _ = out.shape
         x = (out - base).transpose(0, 1).reshape(n, 3 * b)  # (V, 3B)
-        for _ in range(steps):
-            x = 0.5 * (x + torch.sparse.mm(operator, x))
+        x = _Diffuse.apply(x, transfer.neighbour_mean, steps)
         return base + x.reshape(n, b, 3).transpose(0, 1)
 
     # -- the network --------------------------------------------------------------------

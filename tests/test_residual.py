@@ -208,3 +208,12 @@ def test_smoothing_steps_follow_the_mesh_size_and_carry_gradients(tiny_corpus):
     wanted = (base + noise).requires_grad_(True)
     model.smooth_correction(wanted, inputs, corpus.faces).square().sum().backward()
     assert wanted.grad is not None and float(wanted.grad.abs().sum()) > 0
+
+
+def test_diffusion_gradient_is_the_transposed_diffusion(tiny_corpus):
+    from sst_core.residual import _Diffuse
+
+    corpus = Corpus(tiny_corpus)
+    operator = RotationTransfer(corpus.faces, corpus.n_vertices).neighbour_mean
+    x = torch.randn(corpus.n_vertices, 1, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda v: _Diffuse.apply(v, operator, 3), (x,))
