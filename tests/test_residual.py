@@ -217,3 +217,12 @@ def test_diffusion_gradient_is_the_transposed_diffusion(tiny_corpus):
     operator = RotationTransfer(corpus.faces, corpus.n_vertices).neighbour_mean
     x = torch.randn(corpus.n_vertices, 1, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda v: _Diffuse.apply(v, operator, 3), (x,))
+    # one step against a loop over the vertices and their 1-rings
+    rings = [set() for _ in range(corpus.n_vertices)]
+    for a, b in mesh_edges(np.asarray(corpus.faces)).tolist():
+        rings[a].add(b)
+        rings[b].add(a)
+    field = x.detach().numpy()[:, 0]
+    naive = [0.5 * (field[v] + np.mean([field[u] for u in ring])) for v, ring in enumerate(rings)]
+    step = _Diffuse.apply(x.detach(), operator, 1)[:, 0].numpy()
+    np.testing.assert_allclose(step, naive, atol=1e-12)
