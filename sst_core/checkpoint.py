@@ -29,8 +29,9 @@ import torch
 
 from sst_core.atomic import atomic_write_bytes
 from sst_core.errors import InputError
-from sst_core.generators import build_generator
+from sst_core.generators import GENERATORS, build_generator
 from sst_core.model import Generator, ModelConfig
+from sst_core.residual import anny_topology_reference
 
 FORMAT = 2  # 1: inputs centred on the horizontal bounding box, z above the floor
 NORMALISATION = (
@@ -109,6 +110,9 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
     method = data.get("method", "sst")
     model = build_generator(method, ModelConfig.from_dict(data["model_config"]))
     model.load_state_dict({k: v.float() for k, v in data["generator"].items()})
+    if "reference_neutral" in data:
+        ref = data["reference_neutral"]
+        model.reference = (ref["faces"], ref["vertices"].float().numpy())
     model.checkpoint = CheckpointInfo(
         path=path,
         sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
@@ -140,4 +144,8 @@ def export_checkpoint(source, target, half: bool = False) -> Path:
     out = {k: data[k] for k in keep if k in data}
     dtype = torch.float16 if half else torch.float32
     out["generator"] = {k: v.to(dtype) for k, v in data["generator"].items()}
+    if getattr(GENERATORS.get(data.get("method", "sst")), "reads_base", False):
+        # the neutral reference of depose, so that inference on this topology needs no anny
+        digest, vertices = anny_topology_reference(data["topology"])
+        out["reference_neutral"] = {"faces": digest, "vertices": torch.as_tensor(vertices)}
     return save_checkpoint(target, out)

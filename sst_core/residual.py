@@ -37,6 +37,8 @@ whole meshes in their canonical frames, before any subset is cut.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 
 import numpy as np
 import torch
@@ -67,6 +69,36 @@ class ResidualStyle:
 
     modulations: list
     code: torch.Tensor
+
+
+def faces_digest(faces) -> str:
+    """A short digest of a topology's triangles, to tell topologies apart."""
+    return hashlib.sha256(np.asarray(faces, dtype=np.int64).tobytes()).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=4)
+def anny_topology_reference(topology: str) -> tuple:
+    """``(faces digest, (V, 3) vertices)`` of anny's reference body in the neutral pose."""
+    from sst_core.body import Identity, get_body
+
+    body = get_body(topology)
+    neutral = body.neutral_vertices([Identity("reference", {})])[0]  # (V, 3)
+    return faces_digest(body.faces), neutral.numpy()
+
+
+def anny_reference(faces, n_vertices: int) -> np.ndarray | None:
+    """anny's reference body (every phenotype 0.5) in the neutral pose, ``(V, 3)``.
+
+    Only for meshes in one of anny's topologies (the same vertex count and faces);
+    ``None`` for any other topology. Builds anny's model of that topology on first use.
+    """
+    from sst_core.body import TOPOLOGIES
+
+    digest = faces_digest(faces)
+    for topology, count in TOPOLOGIES.items():
+        if count == n_vertices and anny_topology_reference(topology)[0] == digest:
+            return anny_topology_reference(topology)[1]
+    return None
 
 
 class _Diffuse(torch.autograd.Function):
@@ -125,6 +157,9 @@ class BaseResidual(Generator):
         nn.init.zeros_(self.anchor.bias)
         self.anchor_gate = nn.Parameter(torch.ones(3))  # per axis
         self._transfers: dict = {}
+        # (faces digest, (V, 3) vertices): the reference body in the neutral pose for
+        # :meth:`depose`, set from the checkpoint by sst_core.checkpoint.load_checkpoint
+        self.reference: tuple | None = None
 
     # -- the base -----------------------------------------------------------------------
     def transfer_for(self, faces: torch.Tensor, n_vertices: int) -> RotationTransfer:
@@ -163,6 +198,36 @@ class BaseResidual(Generator):
         base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
         rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
         return torch.cat([pose, base, vertex_normals(base, faces), rot], dim=-1)
+
+    def reference_for(self, faces, n_vertices: int) -> np.ndarray | None:
+        """The neutral reference body of a topology: the checkpoint's, else anny's, else None."""
+        if self.reference is not None and self.reference[1].shape[0] == n_vertices:
+            if self.reference[0] == faces_digest(faces):
+                return self.reference[1]
+        return anny_reference(faces, n_vertices)
+
+    @torch.no_grad()
+    def depose(self, identity: torch.Tensor, faces) -> torch.Tensor:
+        """Identity meshes ``(B, V, 3)`` turned into the neutral pose, where one is known.
+
+        An identity given in a pose of its own (the paper's identity mesh comes with
+        one) is turned into the reference body's neutral pose by the same rotation
+        transfer as the base: its edges turned by the 1-ring rotations from it to the
+        reference, integrated. The network then reads every identity in the pose most
+        of its training identities had, and the base starts from it too. Only the
+        reference's pose matters, not its build. For a topology with no known
+        reference (neither the checkpoint's nor one of anny's) the identity is used as
+        given. On the 92-minute model this takes val_posed_identity from 45.7 to
+        37.2 mm and val_unseen_identity from 32.3 to 32.0 (``docs/training``).
+        """
+        faces = torch.as_tensor(faces, dtype=torch.int64)
+        reference = self.reference_for(faces.cpu().numpy(), identity.shape[1])
+        if reference is None:
+            return identity
+        transfer = self.transfer_for(faces, identity.shape[1])
+        ref = np.broadcast_to(np.asarray(reference, dtype=np.float64), identity.shape)
+        out = transfer(identity.detach().cpu().double().numpy(), ref)
+        return torch.as_tensor(out, dtype=identity.dtype, device=identity.device)
 
     def smooth_correction(self, out: torch.Tensor, inputs: torch.Tensor, faces) -> torch.Tensor:
         """The output of whole meshes with its correction ``out - base`` diffused.

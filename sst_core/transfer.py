@@ -87,6 +87,8 @@ class PreparedIdentity:
 def prepare_identity(model, identity: torch.Tensor, faces=None) -> PreparedIdentity:
     """Canonical frame and modulations of identities ``(B, V, 3)`` (world coordinates)."""
     faces_t = _faces_for(model, faces, identity.device)
+    if getattr(model, "reads_base", False):
+        identity = model.depose(identity, faces_t)
     frame = identity_frame(identity)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)
     return PreparedIdentity(frame, inputs[..., :3], model.style(inputs), faces_t)

@@ -94,9 +94,11 @@ def _model(seed=0, trained=False) -> BaseResidual:
 
 def test_untrained_residual_model_answers_its_base(tiny_corpus):
     corpus, t = _triplets(tiny_corpus, 3)
+    model = _model()
     with torch.no_grad():
-        out = run_model(_model(), t.pose, t.identity, corpus.faces)
-    base = RotationTransfer(corpus.faces, corpus.n_vertices)(t.identity.numpy(), t.pose.numpy())
+        out = run_model(model, t.pose, t.identity, corpus.faces)
+    neutral = model.depose(t.identity, corpus.faces).numpy()  # the identity, de-posed
+    base = RotationTransfer(corpus.faces, corpus.n_vertices)(neutral, t.pose.numpy())
     np.testing.assert_allclose(out.numpy(), base, atol=2e-5)  # float32 frames, both ways
 
 
@@ -226,3 +228,48 @@ def test_diffusion_gradient_is_the_transposed_diffusion(tiny_corpus):
     naive = [0.5 * (field[v] + np.mean([field[u] for u in ring])) for v, ring in enumerate(rings)]
     step = _Diffuse.apply(x.detach(), operator, 1)[:, 0].numpy()
     np.testing.assert_allclose(step, naive, atol=1e-12)
+
+
+def _centred_rmse(a, b):
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    a, b = a - a.mean(-2, keepdims=True), b - b.mean(-2, keepdims=True)
+    return float(np.sqrt(((a - b) ** 2).sum(-1).mean()))
+
+
+def test_depose_turns_a_posed_identity_into_its_neutral_shape(tiny_corpus):
+    corpus = Corpus(tiny_corpus)
+    t = corpus.eval_triplets("val_posed_identity", 4)
+    assert (t.identity_motion >= 0).all()  # the identity meshes come in a pose
+    neutral = corpus.neutral(t.target).numpy()
+    deposed = _model().depose(t.identity, corpus.faces)
+    before = _centred_rmse(t.identity, neutral)
+    after = _centred_rmse(deposed, neutral)
+    assert after < 0.2 * before, (before, after)  # 295 mm to 35 on this coarse mesh
+    # a neutral identity stays itself, nearly
+    kept = _model().depose(torch.as_tensor(neutral), corpus.faces)
+    assert _centred_rmse(kept, neutral) < 0.05 * before  # 11 mm on this coarse mesh
+
+
+def test_depose_leaves_an_unknown_topology_as_given(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 1)
+    faces = np.asarray(corpus.faces)[:, [0, 2, 1]]  # the same mesh turned inside out
+    out = _model().depose(t.identity, faces)
+    assert out is t.identity
+
+
+def test_exported_residual_checkpoint_carries_its_neutral_reference(tiny_corpus, tmp_path):
+    from sst_core.checkpoint import export_checkpoint, save_checkpoint
+    from sst_core.residual import anny_reference
+
+    corpus = Corpus(tiny_corpus)
+    model = _model()
+    save_checkpoint(tmp_path / "run.pt", {
+        "method": "sst_residual", "model_config": model.config.to_dict(),
+        "topology": corpus.config.topology, "n_vertices": corpus.n_vertices,
+        "generator": model.state_dict(),
+    })  # fmt: skip
+    export_checkpoint(tmp_path / "run.pt", tmp_path / "model.pt")
+    loaded = load_checkpoint(tmp_path / "model.pt")
+    digest, vertices = loaded.reference
+    np.testing.assert_allclose(vertices, anny_reference(corpus.faces, corpus.n_vertices))
+    assert loaded.reference_for(np.asarray(corpus.faces), corpus.n_vertices) is vertices
