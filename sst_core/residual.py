@@ -87,7 +87,7 @@ def anny_topology_reference(topology: str) -> tuple:
 
 
 def anny_reference(faces, n_vertices: int) -> np.ndarray | None:
-    """anny's reference body (every phenotype 0.5) in the neutral pose, ``(V, 3)``.
+    """The reference body of anny (every phenotype 0.5) in the neutral pose, ``(V, 3)``.
 
     Only for meshes in one of anny's topologies (the same vertex count and faces);
     ``None`` for any other topology. Builds anny's model of that topology on first use.
