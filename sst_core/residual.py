@@ -45,6 +45,7 @@ import torch
 from torch import nn
 
 from sst_core.arap import RotationTransfer
+from sst_core.frames import identity_frame
 from sst_core.geometry import vertex_normals
 from sst_core.model import Generator, ModelConfig
 
@@ -53,6 +54,8 @@ BASE_CHANNELS = 21  # per vertex: pose xyz + normal, base xyz + normal, 1-ring r
 # the correction of a whole mesh is diffused over this length before it is added
 # (:meth:`BaseResidual.smooth_correction`); 40 steps on anny's 12,272-vertex topology
 SMOOTHING_LENGTH_M = 0.07
+# an identity this far (RMSE) from its de-posed mesh is read as it is, this far de-posed
+DEPOSE_FROM_M, DEPOSE_FULL_M = 0.06, 0.09
 
 
 @dataclasses.dataclass
@@ -217,8 +220,14 @@ class BaseResidual(Generator):
         of its training identities had, and the base starts from it too. Only the
         reference's pose matters, not its build. For a topology with no known
         reference (neither the checkpoint's nor one of anny's) the identity is used as
-        given. On the 92-minute model this takes val_posed_identity from 45.7 to
-        37.2 mm and val_unseen_identity from 32.3 to 32.0 (``docs/training``).
+        given.
+
+        A mesh already in the neutral pose would only lose detail (the transfer's
+        artefacts, worst on garments), so the de-posed mesh is used in proportion to how
+        far it is from the given one (RMSE in their canonical frames): not at all below
+        :data:`DEPOSE_FROM_M`, fully above :data:`DEPOSE_FULL_M`, blended between. On the
+        corpus the neutral identities are 4 to 58 mm from their de-posed meshes and the
+        posed ones 91 to 572 mm (``docs/training/README.md``).
         """
         faces = torch.as_tensor(faces, dtype=torch.int64)
         reference = self.reference_for(faces.cpu().numpy(), identity.shape[1])
@@ -226,8 +235,15 @@ class BaseResidual(Generator):
             return identity
         transfer = self.transfer_for(faces, identity.shape[1])
         ref = np.broadcast_to(np.asarray(reference, dtype=np.float64), identity.shape)
-        out = transfer(identity.detach().cpu().double().numpy(), ref)
-        return torch.as_tensor(out, dtype=identity.dtype, device=identity.device)
+        given = identity.detach().cpu().double()  # (B, V, 3)
+        deposed = torch.as_tensor(transfer(given.numpy(), ref))  # (B, V, 3)
+        # the de-posed mesh, moved rigidly onto the given one through their canonical frames
+        given_frame, deposed_frame = identity_frame(given), identity_frame(deposed)
+        deposed = given_frame.to_world(deposed_frame.to_canonical(deposed))
+        distance = (deposed - given).norm(dim=-1).square().mean(dim=1).sqrt()  # (B,)
+        weight = ((distance - DEPOSE_FROM_M) / (DEPOSE_FULL_M - DEPOSE_FROM_M)).clamp(0, 1)
+        out = given + weight[:, None, None] * (deposed - given)
+        return out.to(dtype=identity.dtype, device=identity.device)
 
     def smooth_correction(self, out: torch.Tensor, inputs: torch.Tensor, faces) -> torch.Tensor:
         """The output of whole meshes with its correction ``out - base`` diffused.

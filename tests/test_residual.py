@@ -11,7 +11,7 @@ from sst_core import arap
 from sst_core.arap import BODY_AREA_M2, PULL_LENGTH, ArapFit, RotationTransfer
 from sst_core.checkpoint import load_checkpoint, read_checkpoint
 from sst_core.corpus import Corpus
-from sst_core.frames import rotation_z
+from sst_core.frames import identity_frame, rotation_z
 from sst_core.geometry import mesh_edges
 from sst_core.model import PRESETS, ModelConfig
 from sst_core.residual import BaseResidual
@@ -231,9 +231,10 @@ def test_diffusion_gradient_is_the_transposed_diffusion(tiny_corpus):
 
 
 def _centred_rmse(a, b):
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    a, b = a - a.mean(-2, keepdims=True), b - b.mean(-2, keepdims=True)
-    return float(np.sqrt(((a - b) ** 2).sum(-1).mean()))
+    """RMSE of two batches of meshes, each in its canonical frame (centred, heading)."""
+    a, b = torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)
+    a, b = identity_frame(a).to_canonical(a), identity_frame(b).to_canonical(b)
+    return float((a - b).square().sum(-1).mean().sqrt())
 
 
 def test_depose_turns_a_posed_identity_into_its_neutral_shape(tiny_corpus):
@@ -244,10 +245,10 @@ def test_depose_turns_a_posed_identity_into_its_neutral_shape(tiny_corpus):
     deposed = _model().depose(t.identity, corpus.faces)
     before = _centred_rmse(t.identity, neutral)
     after = _centred_rmse(deposed, neutral)
-    assert after < 0.2 * before, (before, after)  # 295 mm to 35 on this coarse mesh
-    # a neutral identity stays itself, nearly
+    assert after < 0.2 * before, (before, after)  # 382 mm to 35 on this coarse mesh
+    # a neutral identity is read as it is (its de-posed mesh is 11 mm from it here)
     kept = _model().depose(torch.as_tensor(neutral), corpus.faces)
-    assert _centred_rmse(kept, neutral) < 0.05 * before  # 11 mm on this coarse mesh
+    np.testing.assert_allclose(kept.numpy(), neutral, atol=1e-6)
 
 
 def test_depose_leaves_an_unknown_topology_as_given(tiny_corpus):
