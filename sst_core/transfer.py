@@ -84,10 +84,18 @@ class PreparedIdentity:
         return self.canonical.shape[1]
 
 
-def prepare_identity(model, identity: torch.Tensor, faces=None) -> PreparedIdentity:
-    """Canonical frame and modulations of identities ``(B, V, 3)`` (world coordinates)."""
+def prepare_identity(
+    model, identity: torch.Tensor, faces=None, neutral: bool = False
+) -> PreparedIdentity:
+    """Canonical frame and modulations of identities ``(B, V, 3)`` (world coordinates).
+
+    A model that reads a base de-poses an identity given in a pose of its own
+    (:meth:`sst_core.residual.BaseResidual.depose`); ``neutral`` says the identity is
+    known to be in the neutral pose already (anny's bodies as the explorer builds them),
+    which saves that step's rotation transfer.
+    """
     faces_t = _faces_for(model, faces, identity.device)
-    if getattr(model, "reads_base", False):
+    if getattr(model, "reads_base", False) and not neutral:
         identity = model.depose(identity, faces_t)
     frame = identity_frame(identity)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)

@@ -274,3 +274,16 @@ def test_exported_residual_checkpoint_carries_its_neutral_reference(tiny_corpus,
     digest, vertices = loaded.reference
     np.testing.assert_allclose(vertices, anny_reference(corpus.faces, corpus.n_vertices))
     assert loaded.reference_for(np.asarray(corpus.faces), corpus.n_vertices) is vertices
+
+
+def test_prepare_identity_skips_deposing_an_identity_known_to_be_neutral(tiny_corpus):
+    from sst_core.transfer import prepare_identity
+
+    corpus = Corpus(tiny_corpus)
+    t = corpus.eval_triplets("val_posed_identity", 1)
+    model = _model()
+    as_given = prepare_identity(model, t.identity, corpus.faces, neutral=True)
+    deposed = prepare_identity(model, t.identity, corpus.faces)
+    expected = model.depose(t.identity, corpus.faces)
+    torch.testing.assert_close(as_given.canonical, as_given.frame.to_canonical(t.identity))
+    torch.testing.assert_close(deposed.canonical, deposed.frame.to_canonical(expected))
