@@ -28,6 +28,11 @@ AdaIN residual blocks conditioned per vertex on the identity) with two changes:
   gate (it starts at 1), makes the anchor start at zero, so its logits learn from the
   first step; with zero logits and heads the untrained model answers the base.
 
+Two more steps run on whole meshes only, at inference (training sees vertex subsets):
+:meth:`BaseResidual.depose` turns an identity given in a pose of its own into the
+neutral pose first, and :meth:`BaseResidual.smooth_correction` diffuses the network's
+correction over the surface before it is added.
+
 The means make the model independent of vertex count and order (training runs on
 vertex subsets); the base needs the faces, so :meth:`BaseResidual.with_base` is called
 by :func:`sst_core.transfer.deform_world` and :func:`sst_core.train.make_batch`, on
