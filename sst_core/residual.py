@@ -52,6 +52,7 @@ from torch import nn
 from sst_core.arap import RotationTransfer
 from sst_core.frames import identity_frame
 from sst_core.geometry import vertex_normals
+from sst_core.metrics import rmse
 from sst_core.model import Generator, ModelConfig
 
 CODE = 128  # width of the identity's pooled code and of the placement MLP
@@ -94,15 +95,15 @@ def anny_topology_reference(topology: str) -> tuple:
     return faces_digest(body.faces), neutral.numpy()
 
 
-def anny_reference(faces, n_vertices: int) -> np.ndarray | None:
+def anny_reference(digest: str, n_vertices: int) -> np.ndarray | None:
     """The reference body of anny (every phenotype 0.5) in the neutral pose, ``(V, 3)``.
 
-    Only for meshes in one of anny's topologies (the same vertex count and faces);
-    ``None`` for any other topology. Builds anny's model of that topology on first use.
+    Only for meshes in one of anny's topologies (the same vertex count and the faces of
+    :func:`faces_digest` ``digest``); ``None`` for any other topology. Builds anny's
+    model of that topology on first use.
     """
     from sst_core.body import TOPOLOGIES
 
-    digest = faces_digest(faces)
     for topology, count in TOPOLOGIES.items():
         if count == n_vertices and anny_topology_reference(topology)[0] == digest:
             return anny_topology_reference(topology)[1]
@@ -209,10 +210,11 @@ class BaseResidual(Generator):
 
     def reference_for(self, faces, n_vertices: int) -> np.ndarray | None:
         """The neutral reference body of a topology: the checkpoint's, else anny's, else None."""
+        digest = faces_digest(faces)
         if self.reference is not None and self.reference[1].shape[0] == n_vertices:
-            if self.reference[0] == faces_digest(faces):
+            if self.reference[0] == digest:
                 return self.reference[1]
-        return anny_reference(faces, n_vertices)
+        return anny_reference(digest, n_vertices)
 
     @torch.no_grad()
     def depose(self, identity: torch.Tensor, faces) -> torch.Tensor:
@@ -245,7 +247,7 @@ class BaseResidual(Generator):
         # the de-posed mesh, moved rigidly onto the given one through their canonical frames
         given_frame, deposed_frame = identity_frame(given), identity_frame(deposed)
         deposed = given_frame.to_world(deposed_frame.to_canonical(deposed))
-        distance = (deposed - given).norm(dim=-1).square().mean(dim=1).sqrt()  # (B,)
+        distance = torch.as_tensor(rmse(deposed, given))  # (B,)
         weight = ((distance - DEPOSE_FROM_M) / (DEPOSE_FULL_M - DEPOSE_FROM_M)).clamp(0, 1)
         out = given + weight[:, None, None] * (deposed - given)
         return out.to(dtype=identity.dtype, device=identity.device)

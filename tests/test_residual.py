@@ -13,6 +13,7 @@ from sst_core.checkpoint import load_checkpoint, read_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.frames import identity_frame, rotation_z
 from sst_core.geometry import mesh_edges
+from sst_core.metrics import rmse
 from sst_core.model import PRESETS, ModelConfig
 from sst_core.residual import BaseResidual
 from sst_core.train import TrainConfig, Trainer, make_batch
@@ -231,10 +232,9 @@ def test_diffusion_gradient_is_the_transposed_diffusion(tiny_corpus):
 
 
 def _centred_rmse(a, b):
-    """RMSE of two batches of meshes, each in its canonical frame (centred, heading)."""
+    """Mean RMSE of two batches of meshes, each in its canonical frame (centred, heading)."""
     a, b = torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)
-    a, b = identity_frame(a).to_canonical(a), identity_frame(b).to_canonical(b)
-    return float((a - b).square().sum(-1).mean().sqrt())
+    return float(rmse(identity_frame(a).to_canonical(a), identity_frame(b).to_canonical(b)).mean())
 
 
 def test_depose_turns_a_posed_identity_into_its_neutral_shape(tiny_corpus):
@@ -260,7 +260,7 @@ def test_depose_leaves_an_unknown_topology_as_given(tiny_corpus):
 
 def test_exported_residual_checkpoint_carries_its_neutral_reference(tiny_corpus, tmp_path):
     from sst_core.checkpoint import export_checkpoint, save_checkpoint
-    from sst_core.residual import anny_reference
+    from sst_core.residual import anny_reference, faces_digest
 
     corpus = Corpus(tiny_corpus)
     model = _model()
@@ -272,7 +272,8 @@ def test_exported_residual_checkpoint_carries_its_neutral_reference(tiny_corpus,
     export_checkpoint(tmp_path / "run.pt", tmp_path / "model.pt")
     loaded = load_checkpoint(tmp_path / "model.pt")
     digest, vertices = loaded.reference
-    np.testing.assert_allclose(vertices, anny_reference(corpus.faces, corpus.n_vertices))
+    assert digest == faces_digest(corpus.faces)
+    np.testing.assert_allclose(vertices, anny_reference(digest, corpus.n_vertices))
     assert loaded.reference_for(np.asarray(corpus.faces), corpus.n_vertices) is vertices
 
 
