@@ -93,6 +93,10 @@ class TrainConfig:
         Probability, per triplet, that the target identity is shown in a random frame of
         a training motion instead of the neutral pose (the paper's identity mesh comes
         with its own pose).
+    depose : bool
+        For a model that de-poses its identities at inference
+        (:meth:`sst_core.residual.BaseResidual.depose`), de-pose the posed training
+        identities too, so that training reads identities as inference does.
     random_share : float
         Probability, per triplet, that the pose comes from a random clip
         (:mod:`sst_core.motions.random_poses`) rather than the keyframed library.
@@ -138,6 +142,7 @@ class TrainConfig:
     weights: LossWeights = dataclasses.field(default_factory=LossWeights)
     dist_vertices: int = 256
     identity_posed: float = 0.5
+    depose: bool = False
     random_share: float = 0.5
     normals: bool = True
     loss: str = "paper"
@@ -250,6 +255,7 @@ def make_batch(
     faces=None,
     whole_pose: bool = False,
     base=None,
+    depose=None,
 ) -> Batch:
     """Canonical frames of whole-mesh triplets, then a vertex subset (0: keep all).
 
@@ -258,10 +264,18 @@ def make_batch(
     pose is the whole mesh in a random vertex order and the identity and ground truth
     are a subset (or all vertices) in another random order, so no vertex order is shared.
     ``base`` (a model's ``with_base``, for models that correct a geometric base) appends
-    the base to the whole-mesh pose inputs before the subset is cut.
+    the base to the whole-mesh pose inputs before the subset is cut. ``depose`` (a
+    model's ``depose``) turns the identities given in a pose of their own into the
+    neutral pose first, as inference does; neutral ones are read as given (they are
+    below its ramp).
     """
-    id_frame = identity_frame(triplets.identity)
-    identity = canonical_inputs(triplets.identity, id_frame, faces)
+    given = triplets.identity
+    posed = torch.as_tensor(triplets.identity_motion >= 0)
+    if depose is not None and bool(posed.any()):
+        given = given.clone()
+        given[posed] = depose(given[posed], faces)
+    id_frame = identity_frame(given)
+    identity = canonical_inputs(given, id_frame, faces)
     frame = pose_frame(triplets.pose, identity[..., :3])
     pose = canonical_inputs(triplets.pose, frame, faces)
     if base is not None:
@@ -364,6 +378,7 @@ class Trainer:
         # batches are drawn one step ahead in a second thread, with their own generator
         reads_base = getattr(self.generator, "reads_base", False)
         self.base = self.generator.with_base if reads_base else None
+        self.depose = self.generator.depose if reads_base and config.depose else None
         self.batch_rng = torch.Generator().manual_seed(config.seed * 1000 + 500 + self.rank)
         self._prefetch = ThreadPoolExecutor(1) if self.base is not None else None
         self._next = None
@@ -420,7 +435,7 @@ class Trainer:
         )
         return make_batch(
             triplets, self.edges, cfg.max_vertices, generator, self.device, self.faces,
-            whole_pose=self.generator.pools_pose, base=self.base,
+            whole_pose=self.generator.pools_pose, base=self.base, depose=self.depose,
         )  # fmt: skip
 
     # -- validation ---------------------------------------------------------------------

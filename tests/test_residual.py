@@ -1,5 +1,6 @@
 """The residual model (sst_core.residual) and its base (sst_core.arap.RotationTransfer)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -144,9 +145,12 @@ def _config(corpus, out, **overrides) -> TrainConfig:
 
 def test_residual_training_saves_loads_and_resumes_exactly(tiny_corpus, tmp_path):
     straight, staged = tmp_path / "straight", tmp_path / "staged"
-    Trainer(_config(tiny_corpus, straight)).fit(progress=False)
-    Trainer(_config(tiny_corpus, staged, stop_at=2)).fit(progress=False)
-    Trainer(_config(tiny_corpus, staged)).fit(resume=True, progress=False)
+    # de-posing the posed training identities, as the shipped run's third part does
+    trainer = Trainer(_config(tiny_corpus, straight, depose=True))
+    assert trainer.depose is not None
+    trainer.fit(progress=False)
+    Trainer(_config(tiny_corpus, staged, stop_at=2, depose=True)).fit(progress=False)
+    Trainer(_config(tiny_corpus, staged, depose=True)).fit(resume=True, progress=False)
     a, b = read_checkpoint(straight / "last.pt"), read_checkpoint(staged / "last.pt")
     assert a["method"] == "sst_residual" and a["step"] == b["step"] == 4
     for k, v in a["generator"].items():  # the batch drawn ahead is drawn again on resume
@@ -288,3 +292,33 @@ def test_prepare_identity_skips_deposing_an_identity_known_to_be_neutral(tiny_co
     expected = model.depose(t.identity, corpus.faces)
     torch.testing.assert_close(as_given.canonical, as_given.frame.to_canonical(t.identity))
     torch.testing.assert_close(deposed.canonical, deposed.frame.to_canonical(expected))
+
+
+def test_make_batch_deposes_only_the_posed_identities(tiny_corpus):
+    corpus = Corpus(tiny_corpus)
+    posed = corpus.eval_triplets("val_posed_identity", 1)
+    neutral = corpus.eval_triplets("val_unseen_identity", 1)
+    t = dataclasses.replace(
+        neutral,
+        **{
+            k: torch.cat([getattr(neutral, k), getattr(posed, k)])
+            for k in ("pose", "identity", "gt")
+        },
+        **{
+            k: np.concatenate([getattr(neutral, k), getattr(posed, k)])
+            for k in ("source", "target", "motion", "frame", "identity_motion", "identity_frame")
+        },
+    )
+    model, faces = _model(), torch.as_tensor(corpus.faces)
+    edges = mesh_edges(corpus.faces)
+    args = (t, edges, 0, torch.Generator().manual_seed(0), "cpu", faces)
+    plain = make_batch(*args, base=model.with_base)
+    deposed = make_batch(*args, base=model.with_base, depose=model.depose)
+    # the neutral row is read as given; the posed one as its de-posed mesh, in its frame
+    torch.testing.assert_close(deposed.identity[0], plain.identity[0])
+    expected = model.depose(posed.identity, faces)
+    frame = identity_frame(expected)
+    torch.testing.assert_close(deposed.identity[1, :, :3], frame.to_canonical(expected)[0])
+    assert float((deposed.identity[1] - plain.identity[1]).abs().max()) > 0.05
+    # and the base is built from it: the pose inputs change with the identity
+    assert float((deposed.pose[1, :, 6:9] - plain.pose[1, :, 6:9]).abs().max()) > 0.01
