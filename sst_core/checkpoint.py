@@ -128,8 +128,16 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
     return model.to(device).eval()
 
 
-def export_checkpoint(source, target, half: bool = False) -> Path:
-    """Strip a training checkpoint to what inference needs (optionally fp16 weights)."""
+def export_checkpoint(source, target, half: bool = False, average=()) -> Path:
+    """Strip a training checkpoint to what inference needs (optionally fp16 weights).
+
+    ``average`` names more checkpoints of the same model (earlier states of the run,
+    say); the exported generator is then the mean of their weights and the source's,
+    and ``averaged_steps`` lists the steps averaged. Averaging the states a run passes
+    through as its learning rate decays smooths out the step-to-step noise of the last
+    updates (the model has no running statistics to recompute: its norms are instance
+    norms).
+    """
     data = read_checkpoint(source)
     keep = (
         "method",
@@ -142,8 +150,20 @@ def export_checkpoint(source, target, half: bool = False) -> Path:
         "metrics",
     )
     out = {k: data[k] for k in keep if k in data}
+    weights = {k: v.double() for k, v in data["generator"].items()}
+    steps = [data.get("step")]
+    for path in average:
+        other = read_checkpoint(path)
+        same = other.get("method", "sst") == data.get("method", "sst")
+        if not same or other.get("model_config") != data["model_config"]:
+            raise InputError(path, f"not the same model as {source}: cannot average them")
+        for k, v in other["generator"].items():
+            weights[k] += v.double()
+        steps.append(other.get("step"))
+    if average:
+        out["averaged_steps"] = steps
     dtype = torch.float16 if half else torch.float32
-    out["generator"] = {k: v.to(dtype) for k, v in data["generator"].items()}
+    out["generator"] = {k: (v / len(steps)).to(dtype) for k, v in weights.items()}
     if getattr(GENERATORS.get(data.get("method", "sst")), "reads_base", False):
         # the neutral reference of depose, so that inference on this topology needs no anny
         digest, vertices = anny_topology_reference(data["topology"])

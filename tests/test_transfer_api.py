@@ -116,6 +116,31 @@ def test_export_halves_the_weights_and_keeps_the_outputs(tiny_checkpoint, meshes
     assert error.max() < 2e-2 and np.median(error) < 2e-3, (error.max(), np.median(error))
 
 
+def test_export_averages_the_weights_of_several_states(tiny_checkpoint, tmp_path):
+    from sst_core.checkpoint import read_checkpoint, save_checkpoint
+
+    data = read_checkpoint(tiny_checkpoint)
+    shifted = dict(data, step=9, generator={k: v + 1.0 for k, v in data["generator"].items()})
+    other = save_checkpoint(tmp_path / "later.pt", shifted)
+    out = read_checkpoint(export_checkpoint(tiny_checkpoint, tmp_path / "mean.pt", average=[other]))
+    assert out["averaged_steps"] == [7, 9] and out["step"] == 7
+    for k, v in data["generator"].items():
+        torch.testing.assert_close(out["generator"][k], v + 0.5)
+    # another model cannot be averaged in, and nothing is written
+    wider = dict(data, model_config=dict(data["model_config"], encoder=[8, 8, 8]))
+    bad = save_checkpoint(tmp_path / "wider.pt", wider)
+    with pytest.raises(InputError, match="not the same model"):
+        export_checkpoint(tiny_checkpoint, tmp_path / "none.pt", average=[bad])
+    assert not (tmp_path / "none.pt").exists()
+    # the command line: sst-train --out RUN --export PATH --average CKPT
+    from sst_core.cli.train import main
+
+    save_checkpoint(tmp_path / "run" / "last.pt", data)
+    argv = ["--out", str(tmp_path / "run"), "--export", str(tmp_path / "cli.pt")]
+    assert main([*argv, "--average", str(other)]) == 0
+    assert read_checkpoint(tmp_path / "cli.pt")["averaged_steps"] == [7, 9]
+
+
 @pytest.mark.parametrize(
     "content",
     [b"", b"not a checkpoint at all", b"PK\x03\x04broken zip"],

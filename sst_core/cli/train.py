@@ -75,6 +75,13 @@ def parser() -> argparse.ArgumentParser:
         metavar="PATH",
         help="do not train: write OUT/last.pt stripped for inference to PATH",
     )
+    p.add_argument(
+        "--average",
+        metavar="CKPT",
+        nargs="+",
+        default=(),
+        help="with --export: average the generator's weights with these checkpoints'",
+    )
     return p
 
 
@@ -96,7 +103,7 @@ def _main(argv) -> int:
     signal.signal(signal.SIGTERM, _stop)
     args = parser().parse_args(argv)
     if args.export:
-        path = export_checkpoint(Path(args.out) / "last.pt", args.export)
+        path = export_checkpoint(Path(args.out) / "last.pt", args.export, average=args.average)
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
         return 0
     config = config_from_args(args)
