@@ -10,7 +10,11 @@ mesh for almost every pair), measured in the same run. Two more tables follow: t
 uniform transfer with 1, 2 and 4 local-global iterations, and how much of its raw error
 is placement: the base moved across the floor so that the ~400 vertices within 15 cm of
 anny's root joint (in the target's rest shape) coincide on average with the pose's, an
-oracle that knows anny's rig (the model may not use it: it must work on any topology)::
+oracle that knows anny's rig (the model may not use it: it must work on any topology),
+and where the base's rotations are read from: the identity's 1-rings (the base), the
+posed body de-posed into the reference's neutral pose (:meth:`RotationTransfer` from the
+pose to anny's reference body), and the posed body's own neutral mesh from the corpus (an
+oracle: the pose's rotations free of the two bodies' difference in build)::
 
     python bench/bench_base.py --corpus corpus --count 16
 """
@@ -26,6 +30,7 @@ from harness import machine
 
 from sst_core.arap import ArapFit, RotationTransfer
 from sst_core.corpus import Corpus
+from sst_core.residual import anny_reference, faces_digest
 
 SPLITS = ("val_unseen_identity", "val_unseen_motion", "val_random_pose",
           "val_posed_identity", "detail")  # fmt: skip
@@ -89,6 +94,17 @@ def main() -> None:
         raw, cen = errors(base, t.gt.numpy())
         fixed, _ = errors(anchored(corpus, t, base), t.gt.numpy())
         print(f"{split:<20} {1000 * raw:>9.1f} {1000 * fixed:>30.1f} {1000 * cen:>8.1f}")
+    reference = anny_reference(faces_digest(faces), corpus.n_vertices)
+    print(f"\n{'split':<20} {'rotations read from: identity':>30} {'de-posed pose':>14} "
+          f"{'its own neutral (oracle)':>25}   raw / centred mm")  # fmt: skip
+    for split, (t, base) in rows.items():
+        identity, pose = t.identity.double().numpy(), t.pose.double().numpy()
+        deposed = uniform(pose, np.broadcast_to(reference, pose.shape))
+        own = corpus.neutral(t.source).double().numpy()
+        cells = [errors(base, t.gt.numpy())] + [
+            errors(uniform(identity, pose, rest=rest), t.gt.numpy()) for rest in (deposed, own)
+        ]
+        print(f"{split:<20} " + " ".join(f"{1000 * r:>14.1f} / {1000 * c:>5.1f}" for r, c in cells))
 
 
 if __name__ == "__main__":

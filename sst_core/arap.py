@@ -419,14 +419,22 @@ class RotationTransfer:
         self.neighbour_mean = (sp.diags(1.0 / np.maximum(degree, 1.0)) @ adjacency).tocsr()
 
     def __call__(
-        self, identity: np.ndarray, pose: np.ndarray, rotations: bool = False, iterations: int = 1
-    ):  # fmt: skip
+        self,
+        identity: np.ndarray,
+        pose: np.ndarray,
+        rotations: bool = False,
+        iterations: int = 1,
+        rest: np.ndarray | None = None,
+    ):
         """The identity ``(B or 1, V, 3)`` turned into each pose ``(B, V, 3)``.
 
         Returns ``(B, V, 3)``, or with ``rotations`` also the per-vertex rotations
         ``(B, V, 3, 3)`` from the identity's 1-rings to the pose's. ``iterations`` above
         1 refits the rotations to the result and solves again (ARAP's local-global
-        steps with this matrix; ``bench/bench_base.py`` measures them).
+        steps with this matrix; ``bench/bench_base.py`` measures them). ``rest``
+        (``(B or 1, V, 3)``) reads the first rotations from its 1-rings instead of the
+        identity's: the posed body's own rest shape gives the pose's rotations free of
+        the two bodies' difference in shape (``bench/bench_base.py`` measures that too).
         """
         if iterations < 1:
             raise ValueError(f"iterations must be at least 1, got {iterations}")
@@ -434,10 +442,15 @@ class RotationTransfer:
         s = np.asarray(pose, dtype=np.float64)
         b, n, h = s.shape[0], self.n_vertices, len(self.src)
         e = np.broadcast_to(p[:, self.src] - p[:, self.dst], (b, h, 3))  # identity edges
+        read = e  # the edges the first rotations are read from
+        if rest is not None:
+            q = np.asarray(rest, dtype=np.float64)
+            read = np.broadcast_to(q[:, self.src] - q[:, self.dst], (b, h, 3))
         x = s
-        for _ in range(iterations):
+        for step in range(iterations):
             d = x[:, self.src] - x[:, self.dst]  # (B, H, 3) edges of the pose, then the fit
-            outer = (e[..., :, None] * d[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
+            f = read if step == 0 else e  # (B, H, 3)
+            outer = (f[..., :, None] * d[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
             cov = (self.gather @ outer).reshape(n, b, 3, 3).transpose(1, 0, 2, 3)  # (B, V, 3, 3)
             rot = best_rotations(cov)  # (B, V, 3, 3)
             r = np.einsum("bhij,bhj->hbi", rot[:, self.src], e).reshape(h, 3 * b)  # R_src e

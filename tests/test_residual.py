@@ -14,7 +14,7 @@ from sst_core.checkpoint import load_checkpoint, read_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.frames import identity_frame, rotation_z
 from sst_core.geometry import mesh_edges
-from sst_core.metrics import rmse
+from sst_core.metrics import rmse, rmse_centred
 from sst_core.model import PRESETS, ModelConfig
 from sst_core.residual import BaseResidual
 from sst_core.train import TrainConfig, Trainer, make_batch
@@ -322,3 +322,18 @@ def test_make_batch_deposes_only_the_posed_identities(tiny_corpus):
     assert float((deposed.identity[1] - plain.identity[1]).abs().max()) > 0.05
     # and the base is built from it: the pose inputs change with the identity
     assert float((deposed.pose[1, :, 6:9] - plain.pose[1, :, 6:9]).abs().max()) > 0.01
+
+
+def test_rotation_transfer_reads_its_rotations_from_a_rest_shape(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 2)
+    transfer = RotationTransfer(corpus.faces, corpus.n_vertices)
+    ident, pose = t.identity.double().numpy(), t.pose.double().numpy()
+    # the identity as its own rest shape is the plain transfer
+    np.testing.assert_allclose(transfer(ident, pose, rest=ident), transfer(ident, pose))
+    # the posed body's own neutral mesh gives the rotations of the pose itself: closer to
+    # the truth than rotations read across two builds
+    neutral = corpus.neutral(t.source).double().numpy()
+    plain, rotations = transfer(ident, pose, rotations=True)
+    own, own_rotations = transfer(ident, pose, rotations=True, rest=neutral)
+    assert (rmse_centred(own, t.gt) < rmse_centred(plain, t.gt)).all()  # 8 of 8 triplets here
+    assert not np.allclose(own_rotations, rotations)
