@@ -14,7 +14,8 @@ oracle that knows anny's rig (the model may not use it: it must work on any topo
 and where the base's rotations are read from: the identity's 1-rings (the base), the
 posed body de-posed into the reference's neutral pose (:meth:`RotationTransfer` from the
 pose to anny's reference body), and the posed body's own neutral mesh from the corpus (an
-oracle: the pose's rotations free of the two bodies' difference in build)::
+oracle: the pose's rotations free of the two bodies' difference in build); an identity
+given in a pose is de-posed first in that table, as the model does::
 
     python bench/bench_base.py --corpus corpus --count 16
 """
@@ -99,7 +100,11 @@ def main() -> None:
           f"{'its own neutral (oracle)':>25}   raw / centred mm")  # fmt: skip
     for split, (t, base) in rows.items():
         identity, pose = t.identity.double().numpy(), t.pose.double().numpy()
-        deposed = uniform(pose, np.broadcast_to(reference, pose.shape))
+        neutral_pose = np.broadcast_to(reference, pose.shape)
+        if (t.identity_motion >= 0).any():  # rotations of the pose turn a neutral identity
+            identity = uniform(identity, neutral_pose)  # as the model de-poses it
+            base = uniform(identity, pose)
+        deposed = uniform(pose, neutral_pose)
         own = corpus.neutral(t.source).double().numpy()
         cells = [errors(base, t.gt.numpy())] + [
             errors(uniform(identity, pose, rest=rest), t.gt.numpy()) for rest in (deposed, own)
