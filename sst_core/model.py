@@ -44,6 +44,12 @@ class ModelConfig:
     normals : bool
         Feed each vertex's unit normal beside its coordinates, to the encoder and to the
         AdaIN modulations (6 input channels instead of 3).
+    base_rotations : str
+        :class:`~sst_core.residual.BaseResidual` only: where its base reads each vertex's
+        rotation into the pose. ``"identity"``: from the identity's 1-rings to the
+        pose's. ``"pose"``: from the posed body's own, de-posed into the neutral pose,
+        so that the two bodies' difference in build (and the identity's garments) does
+        not turn the rotations (``bench/bench_base.py``).
     """
 
     encoder: tuple = (64, 128, 1024)
@@ -51,6 +57,7 @@ class ModelConfig:
     output_scale: float = 1.0
     discriminator: tuple = (64, 128, 256)
     normals: bool = False
+    base_rotations: str = "identity"
 
     @property
     def in_channels(self) -> int:

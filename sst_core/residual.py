@@ -56,6 +56,7 @@ from sst_core.metrics import rmse
 from sst_core.model import Generator, ModelConfig
 
 CODE = 128  # width of the identity's pooled code and of the placement MLP
+BASE_ROTATIONS = ("identity", "pose")  # where the base reads its rotations from
 BASE_CHANNELS = 21  # per vertex: pose xyz + normal, base xyz + normal, 1-ring rotation
 # the correction of a whole mesh is diffused over this length before it is added
 # (:meth:`BaseResidual.smooth_correction`); 40 steps on anny's 12,272-vertex topology
@@ -150,6 +151,11 @@ class BaseResidual(Generator):
     def __init__(self, config: ModelConfig):
         if not config.normals:
             raise ValueError("BaseResidual reads normals: use a config with normals=True")
+        if config.base_rotations not in BASE_ROTATIONS:
+            raise ValueError(
+                f"base_rotations must be one of {', '.join(BASE_ROTATIONS)}, "
+                f"got {config.base_rotations!r}"
+            )
         super().__init__(config)
         c = config.in_channels
         self.encoder[0] = nn.Conv1d(BASE_CHANNELS, config.encoder[0], 1)  # pose, base, R
@@ -203,10 +209,30 @@ class BaseResidual(Generator):
         faces = torch.as_tensor(faces, dtype=torch.int64, device=pose.device)
         transfer = self.transfer_for(faces, pose.shape[1])
         ident = identity.detach().cpu().double().numpy()
-        base, rot = transfer(ident, pose[..., :3].cpu().double().numpy(), rotations=True)
+        posed = pose[..., :3].cpu().double().numpy()  # (B, V, 3)
+        rest = self.deposed_pose(posed, faces) if self.config.base_rotations == "pose" else None
+        base, rot = transfer(ident, posed, rotations=True, rest=rest)
         base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
         rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
         return torch.cat([pose, base, vertex_normals(base, faces), rot], dim=-1)
+
+    def deposed_pose(self, pose: np.ndarray, faces) -> np.ndarray | None:
+        """Canonical poses ``(B, V, 3)`` turned into the reference's neutral pose (or None).
+
+        The posed body keeps its own build, so the rotations from these meshes' 1-rings
+        to the pose's are the pose's alone (``ModelConfig.base_rotations == "pose"``).
+        The reference is taken into its canonical frame, the frame the identity is read
+        in, so that both are turned alike. None for a topology with no known reference:
+        the base then reads its rotations from the identity.
+        """
+        faces_np = faces.detach().cpu().numpy() if torch.is_tensor(faces) else np.asarray(faces)
+        reference = self.reference_for(faces_np, pose.shape[1])
+        if reference is None:
+            return None
+        ref = torch.as_tensor(np.asarray(reference, dtype=np.float64))[None]  # (1, V, 3)
+        ref = identity_frame(ref).to_canonical(ref).numpy()
+        transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
+        return transfer(pose, np.broadcast_to(ref, pose.shape))  # (B, V, 3)
 
     def reference_for(self, faces, n_vertices: int) -> np.ndarray | None:
         """The neutral reference body of a topology: the checkpoint's, else anny's, else None."""

@@ -102,6 +102,9 @@ class TrainConfig:
         (:mod:`sst_core.motions.random_poses`) rather than the keyframed library.
     normals : bool
         Feed vertex normals to the network (:attr:`sst_core.model.ModelConfig.normals`).
+    base_rotations : str
+        Where a base-reading model's base reads its rotations
+        (:attr:`sst_core.model.ModelConfig.base_rotations`): ``identity`` or ``pose``.
     loss : str
         ``"paper"`` (the paper's weighted reconstruction, edge, distance and adversarial
         terms, :class:`~sst_core.losses.LossWeights`) or ``"npt"`` (Neural Pose
@@ -145,6 +148,7 @@ class TrainConfig:
     depose: bool = False
     random_share: float = 0.5
     normals: bool = True
+    base_rotations: str = "identity"
     loss: str = "paper"
     init: str = ""
     seed: int = 0
@@ -356,7 +360,9 @@ class Trainer:
         self.corpus = Corpus(config.corpus)
         self.edges = mesh_edges(self.corpus.faces)
         torch.manual_seed(config.seed)
-        self.model_config = dataclasses.replace(PRESETS[config.preset], normals=config.normals)
+        self.model_config = dataclasses.replace(
+            PRESETS[config.preset], normals=config.normals, base_rotations=config.base_rotations
+        )
         self.faces = torch.as_tensor(self.corpus.faces) if config.normals else None
         self.generator = build_generator(config.method, self.model_config)
         if config.init:

@@ -82,9 +82,10 @@ def test_residual_model_needs_normals():
         BaseResidual(PRESETS["tiny"])
 
 
-def _model(seed=0, trained=False) -> BaseResidual:
+def _model(seed=0, trained=False, base_rotations="identity") -> BaseResidual:
     torch.manual_seed(seed)
-    model = BaseResidual(ModelConfig(**{**PRESETS["tiny"].to_dict(), "normals": True}))
+    config = {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": base_rotations}
+    model = BaseResidual(ModelConfig.from_dict(config))
     if trained:  # non-zero heads, so offsets and shift are not zero
         nn.init.normal_(model.head.weight, std=0.2)
         nn.init.normal_(model.placement[-1].weight, std=0.2)
@@ -104,9 +105,10 @@ def test_untrained_residual_model_answers_its_base(tiny_corpus):
     np.testing.assert_allclose(out.numpy(), base, atol=2e-5)  # float32 frames, both ways
 
 
-def test_residual_output_follows_moved_and_turned_inputs(tiny_corpus):
+@pytest.mark.parametrize("base_rotations", ["identity", "pose"])
+def test_residual_output_follows_moved_and_turned_inputs(tiny_corpus, base_rotations):
     corpus, t = _triplets(tiny_corpus, 2)
-    model = _model(trained=True)
+    model = _model(trained=True, base_rotations=base_rotations)
     with torch.no_grad():
         out = run_model(model, t.pose, t.identity, corpus.faces)
         turn = rotation_z(torch.tensor([0.9, 2.5]))
@@ -337,3 +339,30 @@ def test_rotation_transfer_reads_its_rotations_from_a_rest_shape(tiny_corpus):
     own, own_rotations = transfer(ident, pose, rotations=True, rest=neutral)
     assert (rmse_centred(own, t.gt) < rmse_centred(plain, t.gt)).all()  # 8 of 8 triplets here
     assert not np.allclose(own_rotations, rotations)
+
+
+def test_base_reading_the_pose_rotations_is_the_transfer_from_the_deposed_pose(tiny_corpus):
+    from sst_core.frames import canonical_inputs, pose_frame
+
+    corpus, t = _triplets(tiny_corpus, 2)
+    model, faces = _model(base_rotations="pose"), torch.as_tensor(corpus.faces)
+    with torch.no_grad():
+        out = run_model(model, t.pose, t.identity, corpus.faces)
+    # untrained, it answers the base: the identity turned by the rotations from the pose,
+    # de-posed into the reference's neutral pose, to the pose (in canonical frames)
+    ident = identity_frame(t.identity)
+    canonical = ident.to_canonical(t.identity)
+    frame = pose_frame(t.pose, canonical)
+    pose = canonical_inputs(t.pose, frame, faces)[..., :3].double().numpy()
+    transfer = RotationTransfer(corpus.faces, corpus.n_vertices)
+    reference = torch.as_tensor(model.reference_for(corpus.faces, corpus.n_vertices))[None]
+    reference = identity_frame(reference).to_canonical(reference).numpy()
+    deposed = transfer(pose, np.broadcast_to(reference, pose.shape))
+    base = transfer(canonical.double().numpy(), pose, rest=deposed)
+    expected = frame.to_world(torch.as_tensor(base, dtype=torch.float32))
+    torch.testing.assert_close(out, expected, atol=2e-5, rtol=0)
+    with torch.no_grad():
+        plain = run_model(_model(), t.pose, t.identity, corpus.faces)
+    assert float((out - plain).norm(dim=-1).mean()) > 1e-3  # the rotations differ
+    with pytest.raises(ValueError, match="base_rotations"):
+        _model(base_rotations="source")

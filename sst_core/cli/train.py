@@ -20,6 +20,7 @@ from sst_core.checkpoint import export_checkpoint
 from sst_core.cli.common import run
 from sst_core.corpus import Corpus
 from sst_core.model import PRESETS
+from sst_core.residual import BASE_ROTATIONS
 from sst_core.train import LOSS_KINDS, TrainConfig, train
 
 
@@ -57,7 +58,11 @@ def parser() -> argparse.ArgumentParser:
         if field.name in ("weights", "discriminator", "amp"):
             continue
         value = getattr(defaults, field.name)
-        kwargs = {"preset": {"choices": list(PRESETS)}, "loss": {"choices": list(LOSS_KINDS)}}
+        kwargs = {
+            "preset": {"choices": list(PRESETS)},
+            "loss": {"choices": list(LOSS_KINDS)},
+            "base_rotations": {"choices": list(BASE_ROTATIONS)},
+        }
         kwargs = dict(kwargs.get(field.name, {}), help=helps.get(field.name, " ") or " ")
         flag = f"--{field.name.replace('_', '-')}"
         if isinstance(value, bool):
