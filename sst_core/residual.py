@@ -41,9 +41,11 @@ whole meshes in their canonical frames, before any subset is cut.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import hashlib
+import threading
 
 import numpy as np
 import torch
@@ -63,6 +65,7 @@ BASE_CHANNELS = 21  # per vertex: pose xyz + normal, base xyz + normal, 1-ring r
 SMOOTHING_LENGTH_M = 0.07
 # an identity this far (RMSE) from its de-posed mesh is read as it is, this far de-posed
 DEPOSE_FROM_M, DEPOSE_FULL_M = 0.06, 0.09
+DEPOSED_CACHE = 128  # de-posed poses kept by BaseResidual.deposed_pose (300 KB each here)
 
 
 @dataclasses.dataclass
@@ -137,6 +140,13 @@ def _diffuse(x: torch.Tensor, operator, steps: int) -> torch.Tensor:
     return torch.as_tensor(y, dtype=x.dtype).to(x.device)
 
 
+def _pose_key(pose: np.ndarray) -> str:
+    """A digest of a mesh ``(V, 3)`` that does not change when it is moved or turned about Z."""
+    mesh = torch.as_tensor(pose)[None]
+    canonical = identity_frame(mesh).to_canonical(mesh)[0].numpy()
+    return hashlib.sha1(np.round(canonical, 5).tobytes()).hexdigest()
+
+
 class BaseResidual(Generator):
     """The paper's generator, correcting a rotation-transfer base (module docstring).
 
@@ -172,6 +182,8 @@ class BaseResidual(Generator):
         nn.init.zeros_(self.anchor.bias)
         self.anchor_gate = nn.Parameter(torch.ones(3))  # per axis
         self._transfers: dict = {}
+        self._deposed: collections.OrderedDict = collections.OrderedDict()  # deposed_pose
+        self._deposed_lock = threading.Lock()
         # (faces digest, (V, 3) vertices): the reference body in the neutral pose for
         # :meth:`depose`, set from the checkpoint by sst_core.checkpoint.load_checkpoint
         self.reference: tuple | None = None
@@ -224,15 +236,33 @@ class BaseResidual(Generator):
         The reference is taken into its canonical frame, the frame the identity is read
         in, so that both are turned alike. None for a topology with no known reference:
         the base then reads its rotations from the identity.
+
+        The result does not depend on where the pose stands or which way it faces (the
+        transfer reads rotations and edges alike), so it is kept for the last
+        :data:`DEPOSED_CACHE` poses, keyed by the pose in a frame of its own: the
+        explorer runs the same frames again for every new identity.
         """
         faces_np = faces.detach().cpu().numpy() if torch.is_tensor(faces) else np.asarray(faces)
         reference = self.reference_for(faces_np, pose.shape[1])
         if reference is None:
             return None
-        ref = torch.as_tensor(np.asarray(reference, dtype=np.float64))[None]  # (1, V, 3)
-        ref = identity_frame(ref).to_canonical(ref).numpy()
-        transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
-        return transfer(pose, np.broadcast_to(ref, pose.shape))  # (B, V, 3)
+        keys = [_pose_key(p) for p in pose]
+        with self._deposed_lock:  # training draws its next batch in a second thread
+            missing = [b for b, key in enumerate(keys) if key not in self._deposed]
+            if missing:
+                ref = torch.as_tensor(np.asarray(reference, dtype=np.float64))[None]  # (1, V, 3)
+                ref = identity_frame(ref).to_canonical(ref).numpy()
+                transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
+                rows = pose[missing]
+                for b, mesh in zip(missing, transfer(rows, np.broadcast_to(ref, rows.shape))):
+                    self._deposed[keys[b]] = mesh
+            out = []
+            for key in keys:
+                self._deposed.move_to_end(key)
+                out.append(self._deposed[key])
+            while len(self._deposed) > DEPOSED_CACHE:
+                self._deposed.popitem(last=False)
+        return np.stack(out)  # (B, V, 3)
 
     def reference_for(self, faces, n_vertices: int) -> np.ndarray | None:
         """The neutral reference body of a topology: the checkpoint's, else anny's, else None."""

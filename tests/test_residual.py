@@ -366,3 +366,18 @@ def test_base_reading_the_pose_rotations_is_the_transfer_from_the_deposed_pose(t
     assert float((out - plain).norm(dim=-1).mean()) > 1e-3  # the rotations differ
     with pytest.raises(ValueError, match="base_rotations"):
         _model(base_rotations="source")
+
+
+def test_deposed_poses_are_kept_for_the_same_pose_moved_or_turned(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 2)
+    model = _model(base_rotations="pose")
+    pose = t.pose.double().numpy()
+    first = model.deposed_pose(pose, corpus.faces)
+    turn = rotation_z(torch.tensor([0.7, -2.0])).double().numpy()
+    moved = np.einsum("bij,bvj->bvi", turn, pose) + np.array([0.4, -1.0, 0.2])
+    again = model.deposed_pose(moved, corpus.faces)
+    assert len(model._deposed) == 2  # both meshes were found again
+    np.testing.assert_array_equal(again, first)
+    # what was kept is what a fresh model computes for the moved poses
+    fresh = _model(base_rotations="pose").deposed_pose(moved, corpus.faces)
+    np.testing.assert_allclose(fresh, first, atol=1e-8)
