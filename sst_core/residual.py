@@ -14,7 +14,14 @@ AdaIN residual blocks conditioned per vertex on the identity) with two changes:
   fit's error (23 mm centred on val_unseen_identity, where a zero-head
   :class:`~sst_core.model.Generator` starts at the copy floor's 87) and only has to learn
   what rotation transfer gets wrong: joints, where the pose's 1-rings turn with its own
-  body, not the identity's, and the shrinking of a least-squares integration.
+  body, not the identity's, and the shrinking of a least-squares integration. Where the
+  rotations are read from is ``ModelConfig.base_rotations``: from the identity's
+  1-rings to the pose's (``"identity"``), or from the posed body's own 1-rings, de-posed
+  into the reference's neutral pose, to the pose's (``"pose"``, the shipped model). The
+  second are the pose's rotations without the two builds' difference in them (a belly,
+  a garment on the identity), which turned the first: with the corpus's own neutral
+  meshes in their place the base would be at 10.5 mm centred instead of 23.2, and the
+  de-posed pose gets part of the way there (``bench/bench_base.py``).
 - **a global placement head.** Every layer of the paper's generator is per vertex and
   the decoder's instance normalisations remove per-mesh means, so nothing in it can move
   the whole body by an amount that depends on the pair. Yet where a body stands follows
