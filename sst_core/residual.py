@@ -247,19 +247,22 @@ class BaseResidual(Generator):
         The result does not depend on where the pose stands or which way it faces (the
         transfer reads rotations and edges alike), so it is kept for the last
         :data:`DEPOSED_CACHE` poses, keyed by the pose in a frame of its own: the
-        explorer runs the same frames again for every new identity.
+        explorer runs the same frames again for every new identity. In training mode
+        nothing is kept (every pair has a pose of its own).
         """
         faces_np = faces.detach().cpu().numpy() if torch.is_tensor(faces) else np.asarray(faces)
         reference = self.reference_for(faces_np, pose.shape[1])
         if reference is None:
             return None
+        ref = torch.as_tensor(np.asarray(reference, dtype=np.float64))[None]  # (1, V, 3)
+        ref = identity_frame(ref).to_canonical(ref).numpy()
+        transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
+        if self.training:  # training draws a new pose for every pair: nothing to keep
+            return transfer(pose, np.broadcast_to(ref, pose.shape))  # (B, V, 3)
         keys = [_pose_key(p) for p in pose]
         with self._deposed_lock:  # training draws its next batch in a second thread
             missing = [b for b, key in enumerate(keys) if key not in self._deposed]
             if missing:
-                ref = torch.as_tensor(np.asarray(reference, dtype=np.float64))[None]  # (1, V, 3)
-                ref = identity_frame(ref).to_canonical(ref).numpy()
-                transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
                 rows = pose[missing]
                 for b, mesh in zip(missing, transfer(rows, np.broadcast_to(ref, rows.shape))):
                     self._deposed[keys[b]] = mesh

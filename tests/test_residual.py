@@ -381,3 +381,7 @@ def test_deposed_poses_are_kept_for_the_same_pose_moved_or_turned(tiny_corpus):
     # what was kept is what a fresh model computes for the moved poses
     fresh = _model(base_rotations="pose").deposed_pose(moved, corpus.faces)
     np.testing.assert_allclose(fresh, first, atol=1e-8)
+    # in training mode (a new pose per pair) nothing is kept, and the result is the same
+    training = _model(base_rotations="pose").train()
+    np.testing.assert_array_equal(training.deposed_pose(pose, corpus.faces), first)
+    assert len(training._deposed) == 0
