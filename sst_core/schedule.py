@@ -38,7 +38,7 @@ from sst_core.atomic import atomic_write_bytes
 from sst_core.checkpoint import read_checkpoint
 from sst_core.corpus import Corpus, build_corpus
 from sst_core.errors import InputError
-from sst_core.train import TrainConfig, Trainer
+from sst_core.train import TrainConfig, train
 
 COARSE_TOPOLOGY = "notoes_collapse10pc"
 SECOND_SEED = ("proposed_with_d", "proposed_without_d")
@@ -168,7 +168,7 @@ def run_schedule(corpus: str, out, budget: Budget = Budget(), progress: bool = T
         config = run_config(method, seed, corpus, out, budget)
         if not _finished(config):
             print(f"sst-schedule: {method} seed {seed}", file=sys.stderr, flush=True)
-            Trainer(config).fit(resume=True, progress=progress)
+            train(config, resume=True, progress=progress)
         done[f"{method}_s{seed}"] = Path(config.out) / "last.pt"
         index += 1
         if index == len(plan) and len(plan) == len(first_round()):

@@ -350,7 +350,8 @@ class Trainer:
             raise KeyError(f"unknown loss {config.loss!r}; valid: {', '.join(LOSS_KINDS)}")
         if config.threads:
             torch.set_num_threads(config.threads)
-        if self.world > 1 and not torch.distributed.is_initialized():
+        self._owns_group = self.world > 1 and not torch.distributed.is_initialized()
+        if self._owns_group:  # closed by close(): see there
             backend = "nccl" if self.device.type == "cuda" else "gloo"
             torch.distributed.init_process_group(backend)
         if self.device.type == "cuda" and self.world > 1:
@@ -583,6 +584,23 @@ class Trainer:
             bar.close()
         return self.metrics
 
+    def close(self, synchronise: bool = True) -> None:
+        """Stop the batch thread and destroy the process group this trainer opened.
+
+        A process that leaves with its gloo group alive can abort at exit ("terminate
+        called without an active exception", pytorch/pytorch#190489): one rank of the
+        two-process test run did, after a finished run. ``synchronise`` waits for every
+        rank first; after a failure it is off, since the other ranks may never come.
+        """
+        if self._prefetch is not None:
+            self._prefetch.shutdown(wait=True, cancel_futures=True)
+            self._prefetch, self._next = None, None
+        if self._owns_group and torch.distributed.is_initialized():
+            if synchronise:  # no rank tears down while another still talks
+                torch.distributed.barrier()
+            torch.distributed.destroy_process_group()
+            self._owns_group = False
+
     def _out_of_time(self) -> bool:
         return bool(self.config.minutes) and self.elapsed_s >= 60.0 * self.config.minutes
 
@@ -619,4 +637,11 @@ class Trainer:
 
 def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> dict:
     """Run (or resume) a training run; returns its last validation metrics."""
-    return Trainer(config).fit(resume=resume, progress=progress)
+    trainer = Trainer(config)
+    try:
+        metrics = trainer.fit(resume=resume, progress=progress)
+    except BaseException:
+        trainer.close(synchronise=False)
+        raise
+    trainer.close()
+    return metrics
