@@ -1,5 +1,8 @@
 """Inference speed of ``Generator.deform`` against ``sst_core.inference.fast_deform``.
 
+The last table times the shipped model (a :class:`sst_core.residual.BaseResidual`, whose
+network the fused path also runs) the same way, on a real anny frame with its base.
+
 What is timed is one call on a batch of frames with the identity's style computed
 beforehand, under ``torch.no_grad`` in eval mode: the work
 :func:`sst_core.transfer.transfer_stream` does per batch. The shipped preset (``small``),
@@ -187,7 +190,6 @@ def main(argv=None) -> None:
             (fast_deform(model, poses[:b], style) - model.deform(poses[:b], style)).abs().max()
             for b in BATCHES
         )
-    # the shipped model is a BaseResidual (sst_core.residual): it runs its own deform
     print(f"max |fast_deform - deform|: {diff:.2e} m (random weights)")
     print()
     for threads in args.threads:
@@ -219,6 +221,50 @@ def main(argv=None) -> None:
                 print(f"  {batch:>5} {name:<12} {1e3 * per:>9.1f} {1e3 * median / batch:>9.1f} "
                       f"{flops / per / 1e9:>8.1f} {flops / per / peak:>7.0%} "
                       f"{mem / per / 1e9:>6.1f} {mem / per / bw:>7.0%} {ratio:>7.2f}x",
+                      flush=True)  # fmt: skip
+
+    shipped(args.repeats, args.threads)
+
+
+def shipped(repeats: int, threads: list) -> None:
+    """The shipped model (a BaseResidual): deform against fast_deform on a real frame.
+
+    Its inputs carry the base (21 channels, :meth:`BaseResidual.with_base`), computed
+    once beforehand as the style is; what is timed is the network's part of a frame.
+    """
+    from sst_core.body import Identity, get_body
+    from sst_core.checkpoint import load_checkpoint
+    from sst_core.frames import canonical_inputs, pose_frame
+    from sst_core.transfer import prepare_identity, pretrained_path
+
+    model = load_checkpoint(pretrained_path()).eval()
+    body = get_body()
+    rest = body.rest_shape([Identity("probe", {"weight": 0.8, "height": 0.3})])
+    rotvecs = 0.3 * torch.randn(max(BATCHES), body.n_bones, 3)
+    pose = body.pose(rest, rotvecs, torch.zeros(max(BATCHES), 3))
+    reference = body.neutral_vertices([Identity("reference", {})])
+    prepared = prepare_identity(model, reference, body.faces)
+    with torch.no_grad():
+        inputs = canonical_inputs(pose, pose_frame(pose, prepared.canonical), prepared.faces)
+        inputs = model.with_base(inputs, prepared.canonical, prepared.faces)
+        diff = fast_deform(model, inputs, prepared.style) - model.deform(inputs, prepared.style)
+    print(f"\nshipped model ({type(model).__name__}, {pretrained_path().name}), "
+          f"{inputs.shape[1]:,} vertices, random anny poses: max |fast_deform - deform| "
+          f"{diff.abs().max():.2e} m")  # fmt: skip
+    for count in threads:
+        torch.set_num_threads(count)
+        print(f"  {count} thread(s)  batch  path          ms/frame  (median)  new/old")
+        for batch in BATCHES:
+            frames = inputs[:batch]
+            with torch.no_grad():
+                timed = best_and_median(
+                    {"deform": lambda: model.deform(frames, prepared.style),
+                     "fast_deform": lambda: fast_deform(model, frames, prepared.style)},
+                    repeats,
+                )  # fmt: skip
+            for name, (best, median) in timed.items():
+                print(f"  {'':<11} {batch:>5}  {name:<12} {1e3 * best / batch:>9.1f} "
+                      f"{1e3 * median / batch:>9.1f} {timed['deform'][0] / best:>7.2f}x",
                       flush=True)  # fmt: skip
 
 

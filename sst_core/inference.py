@@ -38,6 +38,14 @@ matrix products:
 The statistics are the only whole-mesh quantities, as in the model, so the result does
 not depend on the chunk size (beyond rounding).
 
+The shipped model, a :class:`sst_core.residual.BaseResidual`, runs the same network
+with 21 input channels and reads two more things from it: the mean of the encoder's
+output (its placement MLP's input, summed chunk by chunk as the encoder runs) and the
+anchor's logit per vertex (a 1x1 convolution of the last block's output, taken from each
+chunk beside the head, its bias folded as the head's is). :func:`fast_deform` then
+assembles its output as :meth:`~sst_core.residual.BaseResidual.deform` does: offsets
+turned by each vertex's rotation, the base, the placement shift and the anchor.
+
 ``torch.compile`` does work on this CPU build (inductor and gcc), but it took 30 s to
 compile one element-wise AdaIN chain, and the fused kernel ran no faster than the same
 chain as the preallocated eager kernels used here; so it is not used.
@@ -48,6 +56,7 @@ from __future__ import annotations
 import torch
 
 from sst_core.model import Generator
+from sst_core.residual import BASE_CHANNELS, BaseResidual
 
 CHUNK = 2048  # vertices per chunk: measured best of 1024-4096 (bench/bench_infer.py)
 
@@ -111,16 +120,18 @@ def _adain_relu(out, normalised, modulation: tuple, sl: slice) -> torch.Tensor:
 
 
 @torch.no_grad()
-def fast_deform(model: Generator, pose_in: torch.Tensor, style: list, chunk: int = CHUNK):
+def fast_deform(model: Generator, pose_in: torch.Tensor, style, chunk: int = CHUNK):
     """``model.deform(pose_in, style)``, faster (module docstring).
 
     Parameters
     ----------
     model : Generator
-        The network (its weights are read, never changed).
+        The network, a :class:`~sst_core.model.Generator` or a
+        :class:`~sst_core.residual.BaseResidual` (its weights are read, never changed).
     pose_in : torch.Tensor
-        Canonical posed inputs ``(B, V, C_in)``.
-    style : list
+        Canonical posed inputs ``(B, V, C_in)``; for a ``BaseResidual``, with the base
+        appended (``(B, V, 21)``, :meth:`~sst_core.residual.BaseResidual.with_base`).
+    style : list or ResidualStyle
         ``model.style(identity_in)`` for ``B`` identities or one (broadcast).
     chunk : int
         Vertices per chunk of the element-wise work; the result does not depend on it
@@ -134,7 +145,8 @@ def fast_deform(model: Generator, pose_in: torch.Tensor, style: list, chunk: int
     Raises
     ------
     TypeError
-        For a subclass of :class:`~sst_core.model.Generator` (their ``deform`` differs).
+        For another subclass of :class:`~sst_core.model.Generator` (its ``deform``
+        differs).
     ValueError
         If ``pose_in`` does not have the model's input channels, or ``chunk < 1``.
 
@@ -147,30 +159,53 @@ def fast_deform(model: Generator, pose_in: torch.Tensor, style: list, chunk: int
     >>> torch.allclose(fast_deform(g, pose, style), g.deform(pose, style), atol=1e-6)
     True
     """
-    if type(model) is not Generator:
+    residual = type(model) is BaseResidual
+    if type(model) is not Generator and not residual:
         raise TypeError(
             f"fast_deform computes Generator.deform; a {type(model).__name__} has its own deform"
         )
-    config = model.config
-    if pose_in.ndim != 3 or pose_in.shape[2] != config.in_channels:
-        raise ValueError(
-            f"pose_in must be (B, V, {config.in_channels}), got {tuple(pose_in.shape)}"
-        )
+    channels = BASE_CHANNELS if residual else model.config.in_channels
+    if pose_in.ndim != 3 or pose_in.shape[2] != channels:
+        raise ValueError(f"pose_in must be (B, V, {channels}), got {tuple(pose_in.shape)}")
     if chunk < 1:
         raise ValueError(f"chunk must be positive, got {chunk}")
+    modulations = style.modulations if residual else style
     # one item at a time: a frame's tensors fit in the cache, a batch's do not
-    offsets = torch.stack([
-        _offsets(model, pose_in[b].t(), [
+    out = []
+    for b in range(pose_in.shape[0]):
+        item = [
             tuple(tuple(m[b if m.shape[0] > 1 else 0] for m in pair) for pair in block)
-            for block in style
-        ], chunk)
-        for b in range(pose_in.shape[0])
-    ])  # (B, 3, V)  # fmt: skip
-    return pose_in[..., :3] + offsets.transpose(1, 2)
+            for block in modulations
+        ]
+        head, encoded, logits = _network(model, pose_in[b].t(), item, chunk, residual)
+        local = head.tanh_().mul_(model.config.output_scale).t()  # (V, 3)
+        if not residual:
+            out.append(pose_in[b, :, :3] + local)
+            continue
+        code = style.code[b if style.code.shape[0] > 1 else 0]
+        out.append(_assemble(model, pose_in[b], local, encoded, logits, code))
+    return torch.stack(out)  # (B, V, 3)
 
 
-def _offsets(model: Generator, inputs: torch.Tensor, style: list, chunk: int) -> torch.Tensor:
-    """The decoder's offsets ``(3, V)`` of one item: ``inputs (C_in, V)``, ``(C, V)`` style."""
+def _assemble(model: BaseResidual, inputs, local, encoded, logits, code) -> torch.Tensor:
+    """One item's :meth:`BaseResidual.deform` from its network's parts, ``(V, 3)``."""
+    c = model.config.in_channels
+    base = inputs[:, c : c + 3]
+    rotation = inputs[:, 2 * c :].unflatten(-1, (3, 3))  # (V, 3, 3)
+    offsets = (rotation @ local[..., None])[..., 0]
+    weights = torch.softmax(logits, dim=0)  # (V,)
+    gap = inputs[:, :3] - base
+    align = weights @ gap - gap.mean(dim=0)  # (3,)
+    shift = model.placement(torch.cat([encoded, code])[None])[0]  # (3,)
+    return base + offsets + (shift + model.anchor_gate * align)
+
+
+def _network(model, inputs: torch.Tensor, style: list, chunk: int, residual: bool) -> tuple:
+    """One item's network: ``inputs (C_in, V)``, its ``(C, V)`` modulations.
+
+    Returns the head's pre-activation ``(3, V)``, and for a ``BaseResidual`` (``residual``)
+    the encoder's mean output ``(C_enc,)`` and the anchor's logits ``(V,)`` (else None).
+    """
     n = inputs.shape[1]
     eps = model.stage_norms[0].eps
     buffers = [inputs.new_empty(max(model.config.decoder), min(chunk, n)) for _ in range(2)]
@@ -179,12 +214,16 @@ def _offsets(model: Generator, inputs: torch.Tensor, style: list, chunk: int) ->
     first = model.stage_convs[0]
     y = inputs.new_empty(first.out_channels, n)  # (C, V)
     y_moments = _Moments(first.out_channels, len(chunks), y)
+    encoded = inputs.new_zeros(model.encoder[-1].out_channels, dtype=torch.float64)
     for k, sl in chunks:
         x = inputs[:, sl]  # (C_in, v)
         for conv in model.encoder:
             x = torch.addmm(conv.bias[:, None], _w(conv), x).relu_()
+        if residual:
+            encoded += x.sum(dim=1)
         y_moments.product(_w(first), x, y[:, sl], k)  # no bias: IN removes it
     offsets = inputs.new_empty(3, n)  # (3, V)
+    logits = inputs.new_empty(1, n) if residual else None
     for i, (block, (m1, m2, ms)) in enumerate(zip(model.blocks, style)):
         c = y.shape[0]
         rate, offset = y_moments.coefficients(eps, twice=True)  # stage norm, norm1/norm_s
@@ -209,9 +248,15 @@ def _offsets(model: Generator, inputs: torch.Tensor, style: list, chunk: int) ->
             # the next convolution while the chunk is in the cache
             if last:
                 torch.mm(_w(model.head), o, out=offsets[:, sl])
+                if residual:
+                    torch.mm(_w(model.anchor), o, out=logits[:, sl])
             else:
                 y_moments.product(_w(following), o, y[:, sl], k)
     # the biases of the last block's output convolutions, which no IN removes
     last = model.blocks[-1]
-    bias = model.head.bias + _w(model.head) @ (last.conv2.bias + last.conv_s.bias)  # (3,)
-    return offsets.add_(bias[:, None]).tanh_().mul_(model.config.output_scale)
+    block_bias = last.conv2.bias + last.conv_s.bias
+    offsets.add_((model.head.bias + _w(model.head) @ block_bias)[:, None])  # (3, V)
+    if not residual:
+        return offsets, None, None
+    logits.add_(model.anchor.bias + _w(model.anchor) @ block_bias)
+    return offsets, (encoded / n).to(inputs.dtype), logits[0]

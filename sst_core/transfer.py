@@ -30,6 +30,7 @@ from sst_core.checkpoint import load_checkpoint
 from sst_core.frames import Frame, canonical_inputs, identity_frame, pose_frame
 from sst_core.inference import fast_deform
 from sst_core.model import Generator
+from sst_core.residual import BaseResidual
 
 PRETRAINED = "sst_pretrained.pt"
 
@@ -112,9 +113,10 @@ def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch
     inputs = canonical_inputs(pose, frame, prepared.faces)
     if getattr(model, "reads_base", False):
         inputs = model.with_base(inputs, prepared.canonical, prepared.faces)
-    # the fused path computes exactly Generator.deform (tested to 1e-5 m), without autograd;
-    # subclasses that override deform (the absolute-output ablation) take their own
-    if type(model) is Generator and not torch.is_grad_enabled():
+    # the fused path computes exactly the deform of the paper's Generator and of the
+    # shipped BaseResidual (tested to 1e-5 m), without autograd; other subclasses that
+    # override deform (the absolute-output ablation) take their own
+    if type(model) in (Generator, BaseResidual) and not torch.is_grad_enabled():
         out = fast_deform(model, inputs, prepared.style)
     else:
         out = model.deform(inputs, prepared.style)

@@ -66,13 +66,76 @@ def test_float32_rounding_is_no_worse_than_deforms(preset, normals):
 
 
 def test_subclasses_with_their_own_deform_are_refused():
-    from sst_core.model import ModelConfig
+    from sst_core.baselines import AbsoluteOutput
+
+    model = AbsoluteOutput(PRESETS["tiny"])
+    pose, identity = torch.rand(1, 20, 3), torch.rand(1, 20, 3)
+    with pytest.raises(TypeError, match="AbsoluteOutput has its own deform"):
+        fast_deform(model, pose, model.style(identity))
+
+
+def perturbed_residual(seed: int = 0):
+    """A BaseResidual (the shipped design) with every parameter random, heads included."""
     from sst_core.residual import BaseResidual
 
-    model = BaseResidual(ModelConfig(**{**PRESETS["tiny"].to_dict(), "normals": True}))
-    pose, identity = torch.rand(1, 20, 21), torch.rand(1, 20, 6)
-    with pytest.raises(TypeError, match="BaseResidual has its own deform"):
-        fast_deform(model, pose, model.style(identity))
+    torch.manual_seed(seed)
+    config = dataclasses.replace(PRESETS["tiny"], normals=True)
+    model = BaseResidual(config).eval()
+    with torch.no_grad():
+        for p in model.parameters():  # the zero-initialised heads, anchor and placement too
+            p.add_(0.1 * torch.randn_like(p))
+    return model.double()
+
+
+def residual_inputs(n_items: int, n_verts: int, seed: int = 1):
+    """``(B, V, 21)`` pose inputs with a base and proper rotations, ``(B, V, 6)`` identity."""
+    g = torch.Generator().manual_seed(seed)
+    shape, f64 = (n_items, n_verts, 3), torch.float64
+    points = [torch.rand(shape, generator=g, dtype=f64) - 0.5 for _ in "pbi"]
+    normals = [nn.functional.normalize(torch.randn_like(p), dim=-1) for p in points]
+    rotation, _ = torch.linalg.qr(torch.randn(*shape, 3, generator=g, dtype=f64))
+    pose = torch.cat([points[0], normals[0], points[1], normals[1], rotation.flatten(2)], dim=-1)
+    return pose, torch.cat([points[2], normals[2]], dim=-1)
+
+
+@pytest.mark.parametrize("style_items", [2, 1])
+def test_equals_the_shipped_designs_deform(style_items):
+    model = perturbed_residual()
+    pose, identity = residual_inputs(2, 300)
+    with torch.no_grad():
+        style = model.style(identity[:style_items])  # 1: broadcast over the batch
+        want = model.deform(pose, style)
+    got = fast_deform(model, pose, style, chunk=128)
+    assert got.shape == want.shape == (2, 300, 3)
+    torch.testing.assert_close(got, want, atol=1e-10, rtol=0)
+    base = pose[..., 6:9]
+    assert (got - base).abs().max() > 1e-3  # offsets, placement and anchor are not zero
+    with pytest.raises(ValueError, match=r"\(B, V, 21\)"):
+        fast_deform(model, pose[..., :6], style)
+
+
+def test_the_shipped_model_is_unchanged_by_the_fast_path():
+    """deform_world runs the shipped model through fast_deform: it must answer as deform."""
+    from sst_core.body import Identity, get_body
+    from sst_core.checkpoint import load_checkpoint
+    from sst_core.frames import pose_frame
+    from sst_core.transfer import canonical_inputs, prepare_identity, pretrained_path
+
+    model = load_checkpoint(pretrained_path()).eval()
+    body = get_body()
+    rest = body.rest_shape([Identity("probe", {"weight": 0.8, "height": 0.3})])
+    rotvecs = torch.zeros(1, body.n_bones, 3)
+    rotvecs[0, body.bone_labels.index("upperarm01.L"), 0] = 0.6
+    pose = body.pose(rest, rotvecs, torch.zeros(1, 3))
+    identity = body.neutral_vertices([Identity("reference", {})])
+    prepared = prepare_identity(model, identity, body.faces)
+    frame = pose_frame(pose, prepared.canonical)
+    with torch.no_grad():
+        inputs = canonical_inputs(pose, frame, prepared.faces)
+        inputs = model.with_base(inputs, prepared.canonical, prepared.faces)
+        fast = fast_deform(model, inputs, prepared.style)
+        error = (fast - model.deform(inputs, prepared.style)).abs().max()
+    assert error < 1e-5
 
 
 @pytest.mark.parametrize("chunk", [1, 7, 64, 300, 10_000])
