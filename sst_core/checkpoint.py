@@ -113,6 +113,12 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
     if "reference_neutral" in data:
         ref = data["reference_neutral"]
         model.reference = (ref["faces"], ref["vertices"].float().numpy())
+    if "deposer" in data:  # a network that de-poses posed identities (BaseResidual.depose)
+        inner = data["deposer"]
+        deposer = build_generator(inner["method"], ModelConfig.from_dict(inner["model_config"]))
+        deposer.load_state_dict({k: v.float() for k, v in inner["generator"].items()})
+        deposer.reference = model.reference
+        model.deposer = deposer.to(device).eval()
     model.checkpoint = CheckpointInfo(
         path=path,
         sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
@@ -128,8 +134,15 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
     return model.to(device).eval()
 
 
-def export_checkpoint(source, target, half: bool = False, average=()) -> Path:
+def export_checkpoint(
+    source, target, half: bool = False, average=(), deposer: str | Path = ""
+) -> Path:
     """Strip a training checkpoint to what inference needs (optionally fp16 weights).
+
+    ``deposer`` names the checkpoint of a run of the de-posing task (``sst-train --task
+    depose``, a base-reading model of the same topology); its generator is embedded, and
+    the loaded model de-poses posed identities with it (:meth:`BaseResidual.depose
+    <sst_core.residual.BaseResidual.depose>`).
 
     ``average`` names more checkpoints of the same model (earlier states of the run,
     say); the exported generator is then the mean of their weights and the source's,
@@ -168,4 +181,18 @@ def export_checkpoint(source, target, half: bool = False, average=()) -> Path:
         # the neutral reference of depose, so that inference on this topology needs no anny
         digest, vertices = anny_topology_reference(data["topology"])
         out["reference_neutral"] = {"faces": digest, "vertices": torch.as_tensor(vertices)}
+    if deposer:
+        inner = read_checkpoint(deposer)
+        task = inner.get("train_config", {}).get("task", "transfer")
+        reads_base = getattr(GENERATORS.get(inner.get("method", "sst")), "reads_base", False)
+        if task != "depose" or not reads_base or inner["topology"] != data["topology"]:
+            raise InputError(
+                deposer, f"not a de-posing run (sst-train --task depose) of {data['topology']}"
+            )
+        out["deposer"] = {
+            "method": inner["method"],
+            "model_config": inner["model_config"],
+            "step": inner.get("step"),
+            "generator": {k: v.to(dtype) for k, v in inner["generator"].items()},
+        }
     return save_checkpoint(target, out)

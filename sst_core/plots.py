@@ -48,11 +48,14 @@ def plot_curves(log_path, png_path) -> None:
             ax2.plot(
                 steps, [1000 * r["val"][split]["rmse_m"] for r in val], marker=".", label=split
             )
+        # the copy floor of the first split (val_unseen_identity for the transfer; for
+        # the de-posing task, the rotation-transfer de-posing it corrects)
+        first = "val_unseen_identity" if "val_unseen_identity" in val[0]["val"] else split
         ax2.plot(
             steps,
-            [1000 * r["val"]["val_unseen_identity"]["copy_rmse_m"] for r in val],
+            [1000 * r["val"][first]["copy_rmse_m"] for r in val],
             "k--",
-            label="copy input (val_unseen_identity)",
+            label=f"copy input ({first})",
         )
         ax2.set_xlabel("step")
         ax2.set_ylabel("RMSE (mm)")

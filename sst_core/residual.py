@@ -194,6 +194,9 @@ class BaseResidual(Generator):
         # (faces digest, (V, 3) vertices): the reference body in the neutral pose for
         # :meth:`depose`, set from the checkpoint by sst_core.checkpoint.load_checkpoint
         self.reference: tuple | None = None
+        # a BaseResidual trained to de-pose (sst-train --task depose), set from the
+        # checkpoint by load_checkpoint; None: depose uses the rotation transfer alone
+        self.deposer: BaseResidual | None = None
 
     # -- the base -----------------------------------------------------------------------
     def transfer_for(self, faces: torch.Tensor, n_vertices: int) -> RotationTransfer:
@@ -295,6 +298,11 @@ class BaseResidual(Generator):
         reference (neither the checkpoint's nor one of anny's) the identity is used as
         given.
 
+        With a :attr:`deposer` (a network trained on the corpus's posed bodies and their
+        neutral meshes, ``sst-train --task depose``), the rotation-transfer de-posing is
+        corrected by it: it is run with the identity as its identity and the reference
+        body as its pose, and answers the identity's build in the neutral pose.
+
         A mesh already in the neutral pose would only lose detail (the transfer's
         artefacts, worst on garments), so the de-posed mesh is used in proportion to how
         far it is from the given one (RMSE in their canonical frames): not at all below
@@ -309,7 +317,14 @@ class BaseResidual(Generator):
         transfer = self.transfer_for(faces, identity.shape[1])
         ref = np.broadcast_to(np.asarray(reference, dtype=np.float64), identity.shape)
         given = identity.detach().cpu().double()  # (B, V, 3)
-        deposed = torch.as_tensor(transfer(given.numpy(), ref))  # (B, V, 3)
+        if self.deposer is not None:
+            from sst_core.transfer import run_model  # transfer imports this module
+
+            pose = torch.tensor(np.asarray(reference), dtype=identity.dtype)[None]
+            pose = pose.expand(identity.shape[0], -1, -1)
+            deposed = run_model(self.deposer, pose, identity, faces).detach().cpu().double()
+        else:
+            deposed = torch.as_tensor(transfer(given.numpy(), ref))  # (B, V, 3)
         # the de-posed mesh, moved rigidly onto the given one through their canonical frames
         given_frame, deposed_frame = identity_frame(given), identity_frame(deposed)
         deposed = given_frame.to_world(deposed_frame.to_canonical(deposed))

@@ -111,6 +111,16 @@ class TrainConfig:
         Transfer's published loss: mean squared coordinate error plus
         :data:`NPT_EDGE_WEIGHT` times the edge-length ratio to the identity; no
         discriminator).
+    task : str
+        ``"transfer"`` (:data:`TASKS`): the shape transfer itself. ``"depose"``: a
+        de-posing network for a base-reading model (:meth:`BaseResidual.depose
+        <sst_core.residual.BaseResidual.depose>`): every triplet's pose is the
+        reference body in the neutral pose, its identity a training body in a pose of
+        its own, its ground truth that body's neutral mesh, so the network learns to
+        correct the rotation-transfer de-posing of a posed body (validation: the same
+        on the first stored ``val_posed_identity`` identities, split
+        ``depose_posed_identity``; its ``copy_rmse_m`` is the rotation-transfer
+        de-posing's own error).
     init : str
         Checkpoint to start the generator from (its weights only; a 3-channel model
         starts a normals model with zero weights on the normal channels), or empty.
@@ -150,6 +160,7 @@ class TrainConfig:
     normals: bool = True
     base_rotations: str = "identity"
     loss: str = "paper"
+    task: str = "transfer"
     init: str = ""
     seed: int = 0
     val_every: int = 500
@@ -305,6 +316,21 @@ def make_batch(
 
 
 LOSS_KINDS = ("paper", "npt")
+TASKS = ("transfer", "depose")
+
+
+def _canonical_rmse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """RMSE ``(B,)`` of meshes, each in its own canonical frame.
+
+    Where they stand and which way they face do not count: this is how a de-posed mesh
+    is read (:meth:`BaseResidual.depose`).
+    """
+    pred, target = torch.as_tensor(pred).double(), torch.as_tensor(target).double()
+    return torch.as_tensor(
+        rmse(identity_frame(pred).to_canonical(pred), identity_frame(target).to_canonical(target))
+    )
+
+
 NPT_EDGE_WEIGHT = 0.0005  # NPT's published weight of its edge-ratio term
 
 
@@ -348,6 +374,8 @@ class Trainer:
         self.device = torch.device(config.device)
         if config.loss not in LOSS_KINDS:
             raise KeyError(f"unknown loss {config.loss!r}; valid: {', '.join(LOSS_KINDS)}")
+        if config.task not in TASKS:
+            raise KeyError(f"unknown task {config.task!r}; valid: {', '.join(TASKS)}")
         if config.threads:
             torch.set_num_threads(config.threads)
         self._owns_group = self.world > 1 and not torch.distributed.is_initialized()
@@ -437,13 +465,28 @@ class Trainer:
     def _draw(self, generator: torch.Generator) -> Batch:
         """Sample training triplets and cut their batch."""
         cfg = self.config
-        triplets = self.corpus.sample(
-            "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share
-        )
+        if cfg.task == "depose":  # every identity posed: its neutral mesh is the answer
+            triplets = self.deposing(self.corpus.sample("train", cfg.batch, self.rng, 1.0))
+        else:
+            triplets = self.corpus.sample(
+                "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share
+            )
         return make_batch(
             triplets, self.edges, cfg.max_vertices, generator, self.device, self.faces,
             whole_pose=self.generator.pools_pose, base=self.base, depose=self.depose,
         )  # fmt: skip
+
+    def deposing(self, triplets: Triplets) -> Triplets:
+        """Triplets of the de-posing task (``TrainConfig.task``) from posed identities."""
+        reference = self.generator.reference_for(self.corpus.faces, self.corpus.n_vertices)
+        if reference is None:
+            raise ValueError("the de-posing task needs a topology with a known reference body")
+        pose = torch.as_tensor(reference, dtype=triplets.pose.dtype)[None]
+        return dataclasses.replace(
+            triplets,
+            pose=pose.expand(len(triplets.target), -1, -1).contiguous(),
+            gt=self.corpus.neutral(triplets.target).to(triplets.pose.dtype),
+        )
 
     # -- validation ---------------------------------------------------------------------
     @torch.no_grad()
@@ -451,6 +494,19 @@ class Trainer:
         """RMSE and Hausdorff (metres) on each split's first evaluation triplets."""
         self.generator.eval()
         report = {}
+        if self.config.task == "depose":
+            t = self.deposing(
+                self.corpus.eval_triplets("val_posed_identity", self.config.val_triplets)
+            )
+            preds, _ = predict(self.generator, t, 4, self.device, self.corpus.faces)
+            ring = self.generator.depose(t.identity, self.corpus.faces)
+            report["depose_posed_identity"] = {
+                "rmse_m": float(_canonical_rmse(preds, t.gt).mean()),
+                "hausdorff_m": float(hausdorff_batch(preds, t.gt).mean()),
+                "copy_rmse_m": float(_canonical_rmse(ring, t.gt).mean()),
+            }
+            self.generator.train()
+            return report
         for split in SPLITS:
             t = self.corpus.eval_triplets(split, self.config.val_triplets)
             preds, _ = predict(self.generator, t, 4, self.device, self.corpus.faces)

@@ -1,6 +1,7 @@
 """The residual model (sst_core.residual) and its base (sst_core.arap.RotationTransfer)."""
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -10,8 +11,9 @@ from torch import nn
 
 from sst_core import arap
 from sst_core.arap import BODY_AREA_M2, PULL_LENGTH, ArapFit, RotationTransfer
-from sst_core.checkpoint import load_checkpoint, read_checkpoint
+from sst_core.checkpoint import export_checkpoint, load_checkpoint, read_checkpoint
 from sst_core.corpus import Corpus
+from sst_core.errors import InputError
 from sst_core.frames import identity_frame, rotation_z
 from sst_core.geometry import mesh_edges
 from sst_core.metrics import rmse, rmse_centred
@@ -163,6 +165,39 @@ def test_residual_training_saves_loads_and_resumes_exactly(tiny_corpus, tmp_path
     with torch.no_grad():
         out = run_model(model, t.pose, t.identity, corpus.faces)
     assert torch.isfinite(out).all()
+
+
+def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, tmp_path):
+    deposer_run, transfer_run = tmp_path / "deposer", tmp_path / "transfer"
+    trainer = Trainer(_config(tiny_corpus, deposer_run, task="depose", val_every=2))
+    batch = trainer._draw(torch.Generator().manual_seed(0))
+    corpus = trainer.corpus
+    reference = torch.as_tensor(trainer.generator.reference_for(corpus.faces, corpus.n_vertices))
+    triplets = trainer.deposing(corpus.sample("train", 2, np.random.default_rng(0), 1.0))
+    torch.testing.assert_close(triplets.pose, reference[None].expand(2, -1, -1).float())
+    torch.testing.assert_close(triplets.gt, corpus.neutral(triplets.target))
+    assert (triplets.identity_motion >= 0).all()  # every identity is given in a pose
+    assert batch.pose.shape[-1] == 21
+    trainer.fit(progress=False)
+    trainer.close()
+    records = [json.loads(line) for line in (deposer_run / "log.jsonl").read_text().splitlines()]
+    val = [r["val"] for r in records if "val" in r][-1]
+    assert set(val) == {"depose_posed_identity"}
+    assert 0 < val["depose_posed_identity"]["copy_rmse_m"] < 0.5
+    Trainer(_config(tiny_corpus, transfer_run)).fit(progress=False)
+    exported = tmp_path / "with_deposer.pt"
+    export_checkpoint(transfer_run / "last.pt", exported, deposer=deposer_run / "last.pt")
+    model = load_checkpoint(exported)
+    assert isinstance(model.deposer, BaseResidual) and model.deposer.deposer is None
+    _, t = _triplets(tiny_corpus, 2)
+    posed = corpus.pose_frames(t.target, t.motion, t.frame)  # identities in a pose of their own
+    with torch.no_grad():
+        deposed = model.depose(posed, corpus.faces)
+        plain = load_checkpoint(transfer_run / "last.pt").depose(posed, corpus.faces)
+    assert deposed.shape == posed.shape and torch.isfinite(deposed).all()
+    assert (deposed - plain).abs().max() > 1e-6  # the de-poser's correction is used
+    with pytest.raises(InputError, match="not a de-posing run"):  # a transfer run is refused
+        export_checkpoint(transfer_run / "last.pt", exported, deposer=transfer_run / "last.pt")
 
 
 def test_rotation_transfer_iterations_refit_and_refuse_zero(tiny_corpus):

@@ -21,7 +21,7 @@ from sst_core.cli.common import run
 from sst_core.corpus import Corpus
 from sst_core.model import PRESETS
 from sst_core.residual import BASE_ROTATIONS
-from sst_core.train import LOSS_KINDS, TrainConfig, train
+from sst_core.train import LOSS_KINDS, TASKS, TrainConfig, train
 
 
 def field_help(cls) -> dict:
@@ -62,6 +62,7 @@ def parser() -> argparse.ArgumentParser:
             "preset": {"choices": list(PRESETS)},
             "loss": {"choices": list(LOSS_KINDS)},
             "base_rotations": {"choices": list(BASE_ROTATIONS)},
+            "task": {"choices": list(TASKS)},
         }
         kwargs = dict(kwargs.get(field.name, {}), help=helps.get(field.name, " ") or " ")
         flag = f"--{field.name.replace('_', '-')}"
@@ -87,6 +88,12 @@ def parser() -> argparse.ArgumentParser:
         default=(),
         help="with --export: average the generator's weights with these checkpoints'",
     )
+    p.add_argument(
+        "--deposer",
+        metavar="CKPT",
+        default="",
+        help="with --export: embed this de-posing run's generator (sst-train --task depose)",
+    )
     return p
 
 
@@ -108,7 +115,9 @@ def _main(argv) -> int:
     signal.signal(signal.SIGTERM, _stop)
     args = parser().parse_args(argv)
     if args.export:
-        path = export_checkpoint(Path(args.out) / "last.pt", args.export, average=args.average)
+        path = export_checkpoint(
+            Path(args.out) / "last.pt", args.export, average=args.average, deposer=args.deposer
+        )
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
         return 0
     config = config_from_args(args)
