@@ -299,9 +299,10 @@ class BaseResidual(Generator):
         given.
 
         With a :attr:`deposer` (a network trained on the corpus's posed bodies and their
-        neutral meshes, ``sst-train --task depose``), the rotation-transfer de-posing is
-        corrected by it: it is run with the identity as its identity and the reference
-        body as its pose, and answers the identity's build in the neutral pose.
+        neutral meshes, ``sst-train --task depose``), an identity found to be posed (by
+        the ramp below) is de-posed by it instead: it is run with the identity as its
+        identity and the reference body as its pose, and answers the identity's build
+        in the neutral pose. Neutral identities never reach it.
 
         A mesh already in the neutral pose would only lose detail (the transfer's
         artefacts, worst on garments), so the de-posed mesh is used in proportion to how
@@ -317,19 +318,21 @@ class BaseResidual(Generator):
         transfer = self.transfer_for(faces, identity.shape[1])
         ref = np.broadcast_to(np.asarray(reference, dtype=np.float64), identity.shape)
         given = identity.detach().cpu().double()  # (B, V, 3)
-        if self.deposer is not None:
+        deposed = torch.as_tensor(transfer(given.numpy(), ref))  # (B, V, 3)
+        # the de-posed mesh, moved rigidly onto the given one through their canonical frames
+        given_frame = identity_frame(given)
+        deposed = given_frame.to_world(identity_frame(deposed).to_canonical(deposed))
+        distance = torch.as_tensor(rmse(deposed, given))  # (B,)
+        weight = ((distance - DEPOSE_FROM_M) / (DEPOSE_FULL_M - DEPOSE_FROM_M)).clamp(0, 1)
+        posed = torch.nonzero(weight > 0)[:, 0]
+        if self.deposer is not None and len(posed):  # neutral identities skip the network
             from sst_core.transfer import run_model  # transfer imports this module
 
             pose = torch.tensor(np.asarray(reference), dtype=identity.dtype)[None]
-            pose = pose.expand(identity.shape[0], -1, -1)
-            deposed = run_model(self.deposer, pose, identity, faces).detach().cpu().double()
-        else:
-            deposed = torch.as_tensor(transfer(given.numpy(), ref))  # (B, V, 3)
-        # the de-posed mesh, moved rigidly onto the given one through their canonical frames
-        given_frame, deposed_frame = identity_frame(given), identity_frame(deposed)
-        deposed = given_frame.to_world(deposed_frame.to_canonical(deposed))
-        distance = torch.as_tensor(rmse(deposed, given))  # (B,)
-        weight = ((distance - DEPOSE_FROM_M) / (DEPOSE_FULL_M - DEPOSE_FROM_M)).clamp(0, 1)
+            pose = pose.expand(len(posed), -1, -1)
+            learnt = run_model(self.deposer, pose, identity[posed], faces).cpu().double()
+            frames = identity_frame(given[posed])
+            deposed[posed] = frames.to_world(identity_frame(learnt).to_canonical(learnt))
         out = given + weight[:, None, None] * (deposed - given)
         return out.to(dtype=identity.dtype, device=identity.device)
 

@@ -196,6 +196,9 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
         plain = load_checkpoint(transfer_run / "last.pt").depose(posed, corpus.faces)
     assert deposed.shape == posed.shape and torch.isfinite(deposed).all()
     assert (deposed - plain).abs().max() > 1e-6  # the de-poser's correction is used
+    neutral = corpus.neutral(t.target)  # below the ramp: never reaches the de-poser
+    with torch.no_grad():
+        torch.testing.assert_close(model.depose(neutral, corpus.faces), neutral)
     with pytest.raises(InputError, match="not a de-posing run"):  # a transfer run is refused
         export_checkpoint(transfer_run / "last.pt", exported, deposer=transfer_run / "last.pt")
 
