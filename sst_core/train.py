@@ -412,6 +412,11 @@ class Trainer:
         # a model that corrects a geometric base spends a numpy fit per triplet: its
         # batches are drawn one step ahead in a second thread, with their own generator
         reads_base = getattr(self.generator, "reads_base", False)
+        if config.task == "depose" and not reads_base:
+            raise ValueError(
+                f"the de-posing task trains a base-reading model (sst_residual), "
+                f"not {config.method!r}"
+            )
         self.base = self.generator.with_base if reads_base else None
         self.depose = self.generator.depose if reads_base and config.depose else None
         self.batch_rng = torch.Generator().manual_seed(config.seed * 1000 + 500 + self.rank)

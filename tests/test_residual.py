@@ -201,6 +201,8 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
         torch.testing.assert_close(model.depose(neutral, corpus.faces), neutral)
     with pytest.raises(InputError, match="not a de-posing run"):  # a transfer run is refused
         export_checkpoint(transfer_run / "last.pt", exported, deposer=transfer_run / "last.pt")
+    with pytest.raises(ValueError, match="base-reading model"):
+        Trainer(_config(tiny_corpus, tmp_path / "plain", method="sst", task="depose"))
 
 
 def test_rotation_transfer_iterations_refit_and_refuse_zero(tiny_corpus):
