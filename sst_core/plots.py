@@ -55,7 +55,9 @@ def plot_curves(log_path, png_path) -> None:
             steps,
             [1000 * r["val"][first]["copy_rmse_m"] for r in val],
             "k--",
-            label=f"copy input ({first})",
+            label=f"copy input ({first})"
+            if first == "val_unseen_identity"
+            else f"rotation-transfer de-posing ({first})",
         )
         ax2.set_xlabel("step")
         ax2.set_ylabel("RMSE (mm)")
