@@ -90,8 +90,9 @@ def figure_and_turntable(checkpoint, out: Path) -> None:
     data.ensure([n // 2])
     small = Explorer(data, ViewerConfig(window_size=(800, 200)), off_screen=True)
     small.apply(lambda s: state.seek(s, n // 2))
-    export.export_video(small, out / "viewer_turntable.gif", turntable=True, n_frames=36,
-                        fps=12, force=True)
+    export.export_video(
+        small, out / "viewer_turntable.gif", turntable=True, n_frames=36, fps=12, force=True
+    )
     small.close()
     two, _ = demo_data(checkpoint, copy=True)
     two.ensure(range(n))  # the timeline of every frame
@@ -134,20 +135,42 @@ def desktop(paths, checkpoint, out: Path) -> None:
     width, height = 1600, 940
     read, write = os.pipe()
     server = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write), "-screen", "0", f"{width}x{height}x24",
-         "-nolisten", "tcp"], pass_fds=(write,), stderr=subprocess.DEVNULL,
+        [
+            "Xvfb",
+            "-displayfd",
+            str(write),
+            "-screen",
+            "0",
+            f"{width}x{height}x24",
+            "-nolisten",
+            "tcp",
+        ],
+        pass_fds=(write,),
+        stderr=subprocess.DEVNULL,
     )
     os.close(write)
     with os.fdopen(read) as f:
         display = f":{f.readline().strip()}"
     env = dict(os.environ, DISPLAY=display)
     env.pop("VTK_DEFAULT_OPENGL_WINDOW", None)
-    args = [str(paths.identity), str(paths.seq), "--gt", str(paths.gt), "--size",
-            f"{width}x{height}", "--output", f"copy={paths.seq}"] + (
-        ["--checkpoint", str(checkpoint)] if checkpoint else [])
+    args = [
+        str(paths.identity),
+        str(paths.seq),
+        "--gt",
+        str(paths.gt),
+        "--size",
+        f"{width}x{height}",
+        "--output",
+        f"copy={paths.seq}",
+    ] + (["--checkpoint", str(checkpoint)] if checkpoint else [])
     viewer = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from sst_viewer.cli import main; sys.exit(main())",
-         *args], env=env,
+        [
+            sys.executable,
+            "-c",
+            "import sys; from sst_viewer.cli import main; sys.exit(main())",
+            *args,
+        ],
+        env=env,
     )
 
     def xdotool(*a):
@@ -163,17 +186,36 @@ def desktop(paths, checkpoint, out: Path) -> None:
         time.sleep(20)  # the worker fills in the timeline meanwhile
         # a click on the timeline at frame 30 jumps there
         strip = height * STRIP_HEIGHT / (2 * PANEL_SIZE[1] + STRIP_HEIGHT)
-        xdotool("mousemove", "--window", wid, str(round(float(x_of(30, 60)) * width)),
-                str(round(height - strip / 2)))
+        xdotool(
+            "mousemove",
+            "--window",
+            wid,
+            str(round(float(x_of(30, 60)) * width)),
+            str(round(height - strip / 2)),
+        )
         xdotool("click", "1")
         xdotool("mousemove", str(width - 1), "0")  # the cursor out of the way
         time.sleep(2.5)
         with tempfile.TemporaryDirectory() as tmp:
             grab = Path(tmp) / "screen.png"
             subprocess.run(
-                [imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-y", "-f", "x11grab",
-                 "-video_size", f"{width}x{height}", "-i", display, "-frames:v", "1",
-                 str(grab)], env=env, check=True,
+                [
+                    imageio_ffmpeg.get_ffmpeg_exe(),
+                    "-loglevel",
+                    "error",
+                    "-y",
+                    "-f",
+                    "x11grab",
+                    "-video_size",
+                    f"{width}x{height}",
+                    "-i",
+                    display,
+                    "-frames:v",
+                    "1",
+                    str(grab),
+                ],
+                env=env,
+                check=True,
             )
             shutil.copy(grab, out / "viewer_desktop.png")
         xdotool("key", "q")
@@ -188,8 +230,17 @@ def explore_sweep(checkpoint, out: Path) -> None:
     """The phenotype sweep figure, through the command line itself."""
     from sst_viewer.cli import main as sst_view
 
-    argv = ["--sweep", "weight=0,0.25,0.5,0.75,1", "--frames", "30", "--out",
-            str(out / "explore_sweep.png"), "--size", "1280x320", "--force"]
+    argv = [
+        "--sweep",
+        "weight=0,0.25,0.5,0.75,1",
+        "--frames",
+        "30",
+        "--out",
+        str(out / "explore_sweep.png"),
+        "--size",
+        "1280x320",
+        "--force",
+    ]
     if checkpoint is not None:
         argv += ["--checkpoint", str(checkpoint)]
     if sst_view(argv) != 0:
@@ -213,8 +264,22 @@ def main() -> None:
         from sst_viewer.contact_sheet import render_contact_sheet
 
         render_contact_sheet(args.out / "motions_contact_sheet.png")
+    write_provenance(args.checkpoint, args.out / "MODEL.txt")
     for p in sorted(args.out.glob("*.png")) + sorted(args.out.glob("*.gif")):
         print(p)
+
+
+def write_provenance(checkpoint, path: Path) -> None:
+    """Record which model made the screenshots (its file's SHA-256 and its step)."""
+    import hashlib
+
+    from sst_core.checkpoint import read_checkpoint
+    from sst_core.transfer import pretrained_path
+
+    source = Path(checkpoint) if checkpoint else pretrained_path()
+    digest = hashlib.sha256(source.read_bytes()).hexdigest()
+    step = read_checkpoint(source).get("step")
+    path.write_text(f"made with {source.name}, sha256 {digest}, step {step}\n")
 
 
 if __name__ == "__main__":
