@@ -59,7 +59,7 @@ from sst_core.body import PHENOTYPE_KEYS, Identity, get_body
 from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.frames import identity_frame
-from sst_core.metrics import rmse, rmse_centred
+from sst_core.metrics import rmse, rmse_canonical, rmse_centred
 from sst_core.transfer import predict
 
 ROOT_CHILDREN = ("pelvis.L", "pelvis.R", "spine05")  # bones whose heads are the root's
@@ -121,11 +121,16 @@ class Rules:
         rotation = best_rotations(cov[:, None])[:, 0]
         return np.einsum("bij,bj->bi", rotation, point - ca) + cb
 
-    def target(self, pose, source_neutral, identity_neutral) -> np.ndarray:
-        """Where the output's root belongs ``(B, 3)``; the floor is the pose's lowest vertex."""
+    def target(self, pose, source_neutral, identity_neutral, root=None) -> np.ndarray:
+        """Where the output's root belongs ``(B, 3)``; the floor is the pose's lowest vertex.
+
+        ``root`` is the moving body's posed root ``(B, 3)`` where known (anny's fit);
+        else it is carried from its neutral mesh through the pelvis.
+        """
         rest_s, h_s = self.rest(source_neutral)
         rest_i, h_i = self.rest(identity_neutral)
-        root = self.carry(rest_s, source_neutral, pose)
+        if root is None:
+            root = self.carry(rest_s, source_neutral, pose)
         floor = pose[..., 2].min(axis=1)
         out = root + rest_i - rest_s
         out[:, 2] = floor + (root[:, 2] - floor) * h_i / h_s
@@ -212,13 +217,8 @@ def main(argv=None) -> None:
                 f"body height by {1e3 * np.sqrt(((height - tall) ** 2).mean()):.1f} mm"
             )
         for name, (source_neutral, identity_neutral) in fits.items():
-            target = rules.target(pose, source_neutral, identity_neutral)
-            if name == "anny fit":  # the fit's own roots, not the regressor's
-                rest_s, h_s = rules.rest(fit_s["neutral"])
-                rest_i, h_i = rules.rest(fit_i["neutral"])
-                floor = pose[..., 2].min(axis=1)
-                target = fit_s["root"] + rest_i - rest_s
-                target[:, 2] = floor + (fit_s["root"][:, 2] - floor) * h_i / h_s
+            root = fit_s["root"] if name == "anny fit" else None  # the fit's own posed root
+            target = rules.target(pose, source_neutral, identity_neutral, root)
             moved_gt = rules.place(gt, identity, target)
             moved = rules.place(pred, identity, target)
             height = pred.copy()
@@ -258,10 +258,9 @@ def posed_identities(corpus, model, count: int) -> None:
     ):
         print(f"  identity {name:<33} {summary(mesh, gt)}   centred "
               f"{1e3 * rmse_centred(mesh, gt).mean():.1f}")  # fmt: skip
-    deposed = model.depose(t.identity, corpus.faces).double()
-    a = identity_frame(deposed).to_canonical(deposed).numpy()
-    b = identity_frame(truth.double()).to_canonical(truth.double()).numpy()
-    distance = 1e3 * np.sqrt(((a - b) ** 2).sum(axis=-1).mean(axis=1)).mean()
+    deposed = model.depose(t.identity, corpus.faces)
+    distance = 1e3 * rmse_canonical(deposed, truth).mean()
+    a, b = deposed.double().numpy(), truth.double().numpy()  # heights: the vertical is kept
     height = 1e3 * np.sqrt(((np.ptp(a[..., 2], axis=1) - np.ptp(b[..., 2], axis=1)) ** 2).mean())
     print(f"  de-posed identity against its true neutral mesh: {distance:.1f} mm RMSE, "
           f"height off by {height:.1f} mm RMS")  # fmt: skip

@@ -116,6 +116,29 @@ def rmse_centred(pred, target):
     return rmse(p, t)
 
 
+def rmse_canonical(pred, target):
+    """RMSE with each mesh in its own canonical frame: where it stands and faces do not count.
+
+    The frame is :func:`sst_core.frames.identity_frame` (centroid at the origin, heading
+    turned to the canonical one), the frame a de-posed identity is read in
+    (:meth:`sst_core.residual.BaseResidual.depose`).
+
+    Parameters
+    ----------
+    pred, target : array-like
+        ``(B, V, 3)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Metres, ``(B,)``.
+    """
+    from sst_core.frames import identity_frame
+
+    p, t = (torch.as_tensor(a) for a in _check_pair(pred, target, (3,)))
+    return rmse(identity_frame(p).to_canonical(p), identity_frame(t).to_canonical(t))
+
+
 def masked_rmse(pred, target, mask):
     """RMSE over the vertices where ``mask`` is true (NaN where none is).
 

@@ -59,7 +59,7 @@ import torch
 from torch import nn
 
 from sst_core.arap import RotationTransfer
-from sst_core.frames import identity_frame
+from sst_core.frames import Frame, identity_frame
 from sst_core.geometry import vertex_normals
 from sst_core.metrics import rmse
 from sst_core.model import Generator, ModelConfig
@@ -319,9 +319,13 @@ class BaseResidual(Generator):
         ref = np.broadcast_to(np.asarray(reference, dtype=np.float64), identity.shape)
         given = identity.detach().cpu().double()  # (B, V, 3)
         deposed = torch.as_tensor(transfer(given.numpy(), ref))  # (B, V, 3)
-        # the de-posed mesh, moved rigidly onto the given one through their canonical frames
         given_frame = identity_frame(given)
-        deposed = given_frame.to_world(identity_frame(deposed).to_canonical(deposed))
+
+        def onto_given(mesh, rows=slice(None)):  # moved rigidly through the canonical frames
+            frame = Frame(given_frame.rotation[rows], given_frame.centre[rows])
+            return frame.to_world(identity_frame(mesh).to_canonical(mesh))
+
+        deposed = onto_given(deposed)
         distance = torch.as_tensor(rmse(deposed, given))  # (B,)
         weight = ((distance - DEPOSE_FROM_M) / (DEPOSE_FULL_M - DEPOSE_FROM_M)).clamp(0, 1)
         posed = torch.nonzero(weight > 0)[:, 0]
@@ -331,8 +335,7 @@ class BaseResidual(Generator):
             pose = torch.tensor(np.asarray(reference), dtype=identity.dtype)[None]
             pose = pose.expand(len(posed), -1, -1)
             learnt = run_model(self.deposer, pose, identity[posed], faces).cpu().double()
-            frames = identity_frame(given[posed])
-            deposed[posed] = frames.to_world(identity_frame(learnt).to_canonical(learnt))
+            deposed[posed] = onto_given(learnt, posed)
         out = given + weight[:, None, None] * (deposed - given)
         return out.to(dtype=identity.dtype, device=identity.device)
 

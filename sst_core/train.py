@@ -43,7 +43,7 @@ from sst_core.losses import (
     generator_adversarial_loss,
     reconstruction_loss,
 )
-from sst_core.metrics import hausdorff_batch, rmse
+from sst_core.metrics import hausdorff_batch, rmse, rmse_canonical
 from sst_core.model import PRESETS, Discriminator
 from sst_core.plots import plot_curves
 from sst_core.transfer import predict
@@ -319,18 +319,6 @@ LOSS_KINDS = ("paper", "npt")
 TASKS = ("transfer", "depose")
 
 
-def _canonical_rmse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """RMSE ``(B,)`` of meshes, each in its own canonical frame.
-
-    Where they stand and which way they face do not count: this is how a de-posed mesh
-    is read (:meth:`BaseResidual.depose`).
-    """
-    pred, target = torch.as_tensor(pred).double(), torch.as_tensor(target).double()
-    return torch.as_tensor(
-        rmse(identity_frame(pred).to_canonical(pred), identity_frame(target).to_canonical(target))
-    )
-
-
 NPT_EDGE_WEIGHT = 0.0005  # NPT's published weight of its edge-ratio term
 
 
@@ -417,6 +405,12 @@ class Trainer:
                 f"the de-posing task trains a base-reading model (sst_residual), "
                 f"not {config.method!r}"
             )
+        self._neutral_reference = None  # the de-posing task's pose, (1, V, 3): see deposing
+        if config.task == "depose":
+            reference = self.generator.reference_for(self.corpus.faces, self.corpus.n_vertices)
+            if reference is None:
+                raise ValueError("the de-posing task needs a topology with a known reference body")
+            self._neutral_reference = torch.as_tensor(reference, dtype=torch.float32)[None]
         self.base = self.generator.with_base if reads_base else None
         self.depose = self.generator.depose if reads_base and config.depose else None
         self.batch_rng = torch.Generator().manual_seed(config.seed * 1000 + 500 + self.rank)
@@ -483,10 +477,7 @@ class Trainer:
 
     def deposing(self, triplets: Triplets) -> Triplets:
         """Triplets of the de-posing task (``TrainConfig.task``) from posed identities."""
-        reference = self.generator.reference_for(self.corpus.faces, self.corpus.n_vertices)
-        if reference is None:
-            raise ValueError("the de-posing task needs a topology with a known reference body")
-        pose = torch.as_tensor(reference, dtype=triplets.pose.dtype)[None]
+        pose = self._neutral_reference.to(triplets.pose.dtype)
         return dataclasses.replace(
             triplets,
             pose=pose.expand(len(triplets.target), -1, -1).contiguous(),
@@ -506,9 +497,9 @@ class Trainer:
             preds, _ = predict(self.generator, t, 4, self.device, self.corpus.faces)
             ring = self.generator.depose(t.identity, self.corpus.faces)
             report["depose_posed_identity"] = {
-                "rmse_m": float(_canonical_rmse(preds, t.gt).mean()),
+                "rmse_m": float(rmse_canonical(preds, t.gt).mean()),
                 "hausdorff_m": float(hausdorff_batch(preds, t.gt).mean()),
-                "copy_rmse_m": float(_canonical_rmse(ring, t.gt).mean()),
+                "copy_rmse_m": float(rmse_canonical(ring, t.gt).mean()),
             }
             self.generator.train()
             return report

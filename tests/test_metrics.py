@@ -14,6 +14,7 @@ from sst_core.metrics import (
     per_vertex_error,
     pmd,
     rmse,
+    rmse_canonical,
     surface_hausdorff,
 )
 
@@ -240,3 +241,17 @@ def test_no_vertices_raise(fn, shape):
     empty = np.zeros(shape)
     with pytest.raises(ValueError, match="at least one vertex"):
         fn(empty, empty)
+
+
+def test_rmse_canonical_ignores_where_a_mesh_stands_and_faces_but_not_its_shape():
+    from sst_core.frames import rotation_z
+
+    g = torch.Generator().manual_seed(0)
+    mesh = (torch.rand(2, 200, 3, generator=g, dtype=torch.float64) - 0.5) * torch.tensor(
+        [0.6, 0.3, 1.7], dtype=torch.float64
+    )
+    turned = mesh @ rotation_z(torch.tensor([0.7, -2.0], dtype=torch.float64)).transpose(1, 2)
+    moved = turned + torch.tensor([1.5, -0.3, 0.2], dtype=torch.float64)
+    np.testing.assert_allclose(rmse_canonical(moved, mesh), 0.0, atol=1e-12)
+    taller = mesh * torch.tensor([1.0, 1.0, 1.1], dtype=torch.float64)
+    assert (rmse_canonical(taller, mesh) > 1e-3).all()  # a change of shape still counts
