@@ -114,11 +114,7 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
         ref = data["reference_neutral"]
         model.reference = (ref["faces"], ref["vertices"].float().numpy())
     if "deposer" in data:  # a network that de-poses posed identities (BaseResidual.depose)
-        inner = data["deposer"]
-        deposer = build_generator(inner["method"], ModelConfig.from_dict(inner["model_config"]))
-        deposer.load_state_dict({k: v.float() for k, v in inner["generator"].items()})
-        deposer.reference = model.reference
-        model.deposer = deposer.to(device).eval()
+        model.attach_deposer(build_deposer(data["deposer"], model.reference, device))
     model.checkpoint = CheckpointInfo(
         path=path,
         sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
@@ -182,17 +178,35 @@ def export_checkpoint(
         digest, vertices = anny_topology_reference(data["topology"])
         out["reference_neutral"] = {"faces": digest, "vertices": torch.as_tensor(vertices)}
     if deposer:
-        inner = read_checkpoint(deposer)
-        task = inner.get("train_config", {}).get("task", "transfer")
-        reads_base = getattr(GENERATORS.get(inner.get("method", "sst")), "reads_base", False)
-        if task != "depose" or not reads_base or inner["topology"] != data["topology"]:
-            raise InputError(
-                deposer, f"not a de-posing run (sst-train --task depose) of {data['topology']}"
-            )
-        out["deposer"] = {
-            "method": inner["method"],
-            "model_config": inner["model_config"],
-            "step": inner.get("step"),
-            "generator": {k: v.to(dtype) for k, v in inner["generator"].items()},
-        }
+        inner = read_deposer(deposer, data["topology"])
+        out["deposer"] = dict(
+            inner, generator={k: v.to(dtype) for k, v in inner["generator"].items()}
+        )
     return save_checkpoint(target, out)
+
+
+def read_deposer(path, topology: str) -> dict:
+    """The network of a de-posing run (``sst-train --task depose``) of ``topology``.
+
+    Returns ``{"method", "model_config", "step", "generator"}``, the form a model embeds
+    (:func:`export_checkpoint`); a checkpoint of another task, method or topology is an
+    :class:`InputError`.
+    """
+    data = read_checkpoint(path)
+    task = data.get("train_config", {}).get("task", "transfer")
+    reads_base = getattr(GENERATORS.get(data.get("method", "sst")), "reads_base", False)
+    if task != "depose" or not reads_base or data["topology"] != topology:
+        raise InputError(path, f"not a de-posing run (sst-train --task depose) of {topology}")
+    return {k: data.get(k) for k in ("method", "model_config", "step", "generator")}
+
+
+def build_deposer(inner: dict, reference, device: str | torch.device = "cpu"):
+    """The de-posing network of :func:`read_deposer`'s dict, in eval mode, float32.
+
+    ``reference`` is the neutral reference body it de-poses onto
+    (:attr:`sst_core.residual.BaseResidual.reference`).
+    """
+    deposer = build_generator(inner["method"], ModelConfig.from_dict(inner["model_config"]))
+    deposer.load_state_dict({k: v.float() for k, v in inner["generator"].items()})
+    deposer.reference = reference
+    return deposer.to(device).eval()

@@ -194,9 +194,20 @@ class BaseResidual(Generator):
         # (faces digest, (V, 3) vertices): the reference body in the neutral pose for
         # :meth:`depose`, set from the checkpoint by sst_core.checkpoint.load_checkpoint
         self.reference: tuple | None = None
-        # a BaseResidual trained to de-pose (sst-train --task depose), set from the
-        # checkpoint by load_checkpoint; None: depose uses the rotation transfer alone
+        # a BaseResidual trained to de-pose (sst-train --task depose), set by
+        # attach_deposer; None: depose uses the rotation transfer alone
         self.deposer: BaseResidual | None = None
+
+    def attach_deposer(self, deposer: "BaseResidual | None") -> None:
+        """Use ``deposer`` in :meth:`depose` (None: the rotation transfer alone).
+
+        It is held as a plain attribute, not a submodule: it is another model, frozen,
+        so its weights are neither this model's parameters (an optimiser never sees
+        them) nor in its ``state_dict``. It stays on the device it was built on.
+        """
+        if deposer is not None:
+            deposer.requires_grad_(False).eval()
+        object.__setattr__(self, "deposer", deposer)
 
     # -- the base -----------------------------------------------------------------------
     def transfer_for(self, faces: torch.Tensor, n_vertices: int) -> RotationTransfer:
@@ -329,14 +340,19 @@ class BaseResidual(Generator):
         distance = torch.as_tensor(rmse(deposed, given))  # (B,)
         weight = ((distance - DEPOSE_FROM_M) / (DEPOSE_FULL_M - DEPOSE_FROM_M)).clamp(0, 1)
         posed = torch.nonzero(weight > 0)[:, 0]
-        if self.deposer is not None and len(posed):  # neutral identities skip the network
-            from sst_core.transfer import run_model  # transfer imports this module
-
-            pose = torch.tensor(np.asarray(reference), dtype=identity.dtype)[None]
-            pose = pose.expand(len(posed), -1, -1)
-            learnt = run_model(self.deposer, pose, identity[posed], faces).cpu().double()
-            deposed[posed] = onto_given(learnt, posed)
         out = given + weight[:, None, None] * (deposed - given)
+        if self.deposer is not None and len(posed):  # neutral identities skip the network
+            from sst_core.transfer import deform_world, prepare_identity  # imports this module
+
+            pose = torch.tensor(np.asarray(reference), dtype=identity.dtype, device=identity.device)
+            pose = pose[None].expand(len(posed), -1, -1)
+            # the de-poser reads an identity as this method leaves it (its own depose, the
+            # same computation, is how it was trained), so it is given as neutral
+            ring = out[posed].to(dtype=identity.dtype, device=identity.device)
+            prepared = prepare_identity(self.deposer, ring, faces.to(identity.device), neutral=True)
+            learnt = deform_world(self.deposer, pose, prepared).cpu().double()
+            deposed[posed] = onto_given(learnt, posed)
+            out = given + weight[:, None, None] * (deposed - given)
         return out.to(dtype=identity.dtype, device=identity.device)
 
     def smooth_correction(self, out: torch.Tensor, inputs: torch.Tensor, faces) -> torch.Tensor:

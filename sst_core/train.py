@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from sst_core.checkpoint import read_checkpoint, save_checkpoint
+from sst_core.checkpoint import build_deposer, read_checkpoint, read_deposer, save_checkpoint
 from sst_core.corpus import SPLITS, Corpus, Triplets
 from sst_core.frames import canonical_inputs, identity_frame, pose_frame
 from sst_core.generators import build_generator
@@ -97,6 +97,12 @@ class TrainConfig:
         For a model that de-poses its identities at inference
         (:meth:`sst_core.residual.BaseResidual.depose`), de-pose the posed training
         identities too, so that training reads identities as inference does.
+    deposer : str
+        Checkpoint of a de-posing run (``--task depose``) of the corpus's topology, or
+        empty. With ``depose`` its network, frozen, de-poses the posed training
+        identities (:meth:`~sst_core.residual.BaseResidual.attach_deposer`), as a model
+        exported with it does at inference; ``--export`` embeds it (by default the
+        run's own).
     random_share : float
         Probability, per triplet, that the pose comes from a random clip
         (:mod:`sst_core.motions.random_poses`) rather than the keyframed library.
@@ -156,6 +162,7 @@ class TrainConfig:
     dist_vertices: int = 256
     identity_posed: float = 0.5
     depose: bool = False
+    deposer: str = ""
     random_share: float = 0.5
     normals: bool = True
     base_rotations: str = "identity"
@@ -411,6 +418,12 @@ class Trainer:
             if reference is None:
                 raise ValueError("the de-posing task needs a topology with a known reference body")
             self._neutral_reference = torch.as_tensor(reference, dtype=torch.float32)[None]
+        if config.deposer:
+            if not (reads_base and config.depose and config.task == "transfer"):
+                raise ValueError("a de-poser (--deposer) serves --depose in the transfer task")
+            inner = read_deposer(config.deposer, self.corpus.config.topology)
+            # on the CPU, where the batches are drawn; anny's reference body, as ours
+            self.generator.attach_deposer(build_deposer(inner, self.generator.reference))
         self.base = self.generator.with_base if reads_base else None
         self.depose = self.generator.depose if reads_base and config.depose else None
         self.batch_rng = torch.Generator().manual_seed(config.seed * 1000 + 500 + self.rank)

@@ -12,6 +12,7 @@ from torch import nn
 from sst_core import arap
 from sst_core.arap import BODY_AREA_M2, PULL_LENGTH, ArapFit, RotationTransfer
 from sst_core.checkpoint import export_checkpoint, load_checkpoint, read_checkpoint
+from sst_core.cli import train as train_cli
 from sst_core.corpus import Corpus
 from sst_core.errors import InputError
 from sst_core.frames import identity_frame, rotation_z
@@ -203,6 +204,30 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
         export_checkpoint(transfer_run / "last.pt", exported, deposer=transfer_run / "last.pt")
     with pytest.raises(ValueError, match="base-reading model"):
         Trainer(_config(tiny_corpus, tmp_path / "plain", method="sst", task="depose"))
+
+    # training with the de-poser in the loop: the posed training identities are de-posed
+    # as the exported model de-poses them, and the de-poser's weights stay its own
+    looped, deposer = tmp_path / "looped", str(deposer_run / "last.pt")
+    trainer = Trainer(_config(tiny_corpus, looped, depose=True, deposer=deposer))
+    generator = trainer.generator
+    assert isinstance(generator.deposer, BaseResidual)
+    assert not any(k.startswith("deposer.") for k in generator.state_dict())
+    assert len(list(generator.parameters())) == len(list(model.parameters()))
+    with torch.no_grad():
+        torch.testing.assert_close(trainer.depose(posed, corpus.faces), deposed)
+    before = {k: v.clone() for k, v in generator.deposer.state_dict().items()}
+    trainer.fit(progress=False)
+    trainer.close()
+    for k, v in generator.deposer.state_dict().items():  # frozen
+        torch.testing.assert_close(v, before[k], rtol=0, atol=0)
+    # --export embeds the run's own de-poser unless told another
+    assert train_cli.main(["--out", str(looped), "--export", str(exported)]) == 0
+    again = load_checkpoint(exported)
+    with torch.no_grad():
+        torch.testing.assert_close(again.depose(posed, corpus.faces), deposed)
+    for bad in (dict(depose=False), dict(task="depose")):
+        with pytest.raises(ValueError, match="serves --depose in the transfer task"):
+            Trainer(_config(tiny_corpus, tmp_path / "bad", deposer=deposer, **bad))
 
 
 def test_rotation_transfer_iterations_refit_and_refuse_zero(tiny_corpus):

@@ -16,7 +16,7 @@ import signal
 import sys
 from pathlib import Path
 
-from sst_core.checkpoint import export_checkpoint
+from sst_core.checkpoint import export_checkpoint, read_checkpoint
 from sst_core.cli.common import run
 from sst_core.corpus import Corpus
 from sst_core.model import PRESETS
@@ -88,12 +88,6 @@ def parser() -> argparse.ArgumentParser:
         default=(),
         help="with --export: average the generator's weights with these checkpoints'",
     )
-    p.add_argument(
-        "--deposer",
-        metavar="CKPT",
-        default="",
-        help="with --export: embed this de-posing run's generator (sst-train --task depose)",
-    )
     return p
 
 
@@ -107,6 +101,11 @@ def config_from_args(args) -> TrainConfig:
     return config
 
 
+def run_deposer(source: Path) -> str:
+    """The de-poser a run trained with (its ``--deposer``), or empty."""
+    return read_checkpoint(source).get("train_config", {}).get("deposer", "")
+
+
 def _stop(signum, frame):
     raise KeyboardInterrupt  # a kill saves like Ctrl-C does
 
@@ -115,9 +114,9 @@ def _main(argv) -> int:
     signal.signal(signal.SIGTERM, _stop)
     args = parser().parse_args(argv)
     if args.export:
-        path = export_checkpoint(
-            Path(args.out) / "last.pt", args.export, average=args.average, deposer=args.deposer
-        )
+        source = Path(args.out) / "last.pt"
+        deposer = args.deposer or run_deposer(source)
+        path = export_checkpoint(source, args.export, average=args.average, deposer=deposer)
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
         return 0
     config = config_from_args(args)
