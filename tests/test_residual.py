@@ -212,7 +212,8 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     generator = trainer.generator
     assert isinstance(generator.deposer, BaseResidual)
     assert not any(k.startswith("deposer.") for k in generator.state_dict())
-    assert len(list(generator.parameters())) == len(list(model.parameters()))
+    alone = load_checkpoint(transfer_run / "last.pt")  # the same design, no de-poser
+    assert len(list(generator.parameters())) == len(list(alone.parameters()))
     with torch.no_grad():
         torch.testing.assert_close(trainer.depose(posed, corpus.faces), deposed)
     before = {k: v.clone() for k, v in generator.deposer.state_dict().items()}
