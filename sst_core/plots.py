@@ -48,17 +48,14 @@ def plot_curves(log_path, png_path) -> None:
             ax2.plot(
                 steps, [1000 * r["val"][split]["rmse_m"] for r in val], marker=".", label=split
             )
-        # the copy floor of the first split (val_unseen_identity for the transfer; for
-        # the de-posing task, the rotation-transfer de-posing it corrects)
-        first = "val_unseen_identity" if "val_unseen_identity" in val[0]["val"] else split
-        ax2.plot(
-            steps,
-            [1000 * r["val"][first]["copy_rmse_m"] for r in val],
-            "k--",
-            label=f"copy input ({first})"
-            if first == "val_unseen_identity"
-            else f"rotation-transfer de-posing ({first})",
-        )
+        # the floor: copying the input on unseen identities; for the de-posing task (one
+        # split), the rotation-transfer de-posing it corrects
+        if "val_unseen_identity" in val[0]["val"]:
+            floor, label = "val_unseen_identity", "copy input (val_unseen_identity)"
+        else:
+            floor, label = split, f"rotation-transfer de-posing ({split})"
+        floors = [1000 * r["val"][floor]["copy_rmse_m"] for r in val]
+        ax2.plot(steps, floors, "k--", label=label)
         ax2.set_xlabel("step")
         ax2.set_ylabel("RMSE (mm)")
         ax2.set_title("validation RMSE at full resolution")

@@ -216,11 +216,12 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     assert len(list(generator.parameters())) == len(list(alone.parameters()))
     with torch.no_grad():
         torch.testing.assert_close(trainer.depose(posed, corpus.faces), deposed)
-    before = {k: v.clone() for k, v in generator.deposer.state_dict().items()}
+    frozen = {id(p) for p in generator.deposer.parameters()}
+    trained = [p for group in trainer.g_opt.param_groups for p in group["params"]]
+    assert trained and not any(id(p) in frozen for p in trained)  # no optimiser sees it
+    assert not any(p.requires_grad for p in generator.deposer.parameters())
     trainer.fit(progress=False)
     trainer.close()
-    for k, v in generator.deposer.state_dict().items():  # frozen
-        torch.testing.assert_close(v, before[k], rtol=0, atol=0)
     # --export embeds the run's own de-poser unless told another
     assert train_cli.main(["--out", str(looped), "--export", str(exported)]) == 0
     again = load_checkpoint(exported)
