@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from sst_core.checkpoint import build_deposer, read_checkpoint, read_deposer, save_checkpoint
 from sst_core.corpus import SPLITS, Corpus, Triplets
+from sst_core.errors import InputError
 from sst_core.frames import canonical_inputs, identity_frame, pose_frame
 from sst_core.generators import build_generator
 from sst_core.geometry import mesh_edges
@@ -185,6 +186,35 @@ class TrainConfig:
         """JSON-ready form."""
         return dataclasses.asdict(self)
 
+    def check(self) -> None:
+        """Refuse values no run can use, before anything is built or written.
+
+        Raises
+        ------
+        InputError
+            Naming the command-line flag and the value, e.g. ``--val-every: must be at
+            least 1, got 0`` (a count of steps between validations cannot be zero).
+        """
+        at_least = {
+            "steps": 1, "batch": 1, "max_vertices": 1, "dist_vertices": 1,
+            "val_every": 1, "val_triplets": 1, "ckpt_every": 1, "log_every": 1,
+            "warmup": 0, "keep_every": 0, "stop_at": 0, "threads": 0, "minutes": 0,
+        }  # fmt: skip
+        for name, low in at_least.items():
+            if getattr(self, name) < low:
+                raise InputError(_flag(name), f"must be at least {low}, got {getattr(self, name)}")
+        for name in ("lr", "d_lr"):
+            if not getattr(self, name) > 0:
+                raise InputError(_flag(name), f"must be positive, got {getattr(self, name)}")
+        if not 0 <= self.lr_min <= self.lr:
+            raise InputError(_flag("lr_min"), f"must lie in [0, --lr], got {self.lr_min}")
+        for name in ("identity_posed", "random_share"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise InputError(_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
+        for name, value in dataclasses.asdict(self.weights).items():
+            if value < 0:
+                raise InputError(f"--w-{name}", f"must not be negative, got {value}")
+
     @staticmethod
     def from_dict(d: dict) -> "TrainConfig":
         """Inverse of :meth:`to_dict` (also reads the names of format-1 checkpoints)."""
@@ -197,6 +227,11 @@ class TrainConfig:
 
 
 RENAMED = {"vertices": "max_vertices", "identity_frame": "identity_posed"}
+
+
+def _flag(name: str) -> str:
+    """The command-line flag of a :class:`TrainConfig` field."""
+    return "--" + name.replace("_", "-")
 
 
 def warm_start(generator: torch.nn.Module, path) -> None:
@@ -363,6 +398,7 @@ class Trainer:
     """Owns the models, optimisers, RNG states and the run folder."""
 
     def __init__(self, config: TrainConfig):
+        config.check()
         self.config = config
         self.rank = int(os.environ.get("RANK", 0))
         self.world = int(os.environ.get("WORLD_SIZE", 1))

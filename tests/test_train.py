@@ -13,6 +13,7 @@ import torch
 
 from sst_core.checkpoint import load_checkpoint, read_checkpoint
 from sst_core.corpus import SPLITS, Corpus
+from sst_core.errors import InputError
 from sst_core.losses import discriminator_loss
 from sst_core.metrics import rmse
 from sst_core.model import PRESETS, Generator
@@ -330,3 +331,36 @@ def test_training_on_cuda_with_bf16_autocast(tiny_corpus, tmp_path):
     assert all(math.isfinite(r["total"]) for r in records if "total" in r)
     model = load_checkpoint(tmp_path / "last.pt")  # a CUDA run's checkpoint loads on the CPU
     assert next(model.parameters()).device.type == "cpu"
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--val-every", "0"], "--val-every: must be at least 1, got 0"),
+        (["--batch", "0"], "--batch: must be at least 1, got 0"),
+        (["--lr", "0"], "--lr: must be positive, got 0.0"),
+        (["--lr", "1e-4", "--lr-min", "1e-3"], "--lr-min: must lie in [0, --lr], got 0.001"),
+        (["--random-share", "1.5"], "--random-share: is a share in [0, 1], got 1.5"),
+        (["--w-edge", "-1"], "--w-edge: must not be negative, got -1.0"),
+    ],
+)
+def test_cli_refuses_values_no_run_can_use_before_writing(
+    tiny_corpus, tmp_path, capsys, flags, message
+):
+    from sst_core.cli.train import main
+
+    out = tmp_path / "run"
+    quick = ["--steps", "1", "--batch", "2", "--max-vertices", "64", "--dist-vertices", "32",
+             "--val-triplets", "2", "--threads", "1"]  # fmt: skip
+    argv = ["--corpus", str(tiny_corpus), "--out", str(out), "--preset", "tiny", *quick, *flags]
+    status = main(argv)  # the flags under test come last: argparse keeps the last value
+    err = capsys.readouterr().err.strip()
+    assert status == 2
+    assert err == f"sst-train: error: {message}"
+    assert not out.exists()
+
+
+def test_trainer_checks_its_config(tiny_corpus, tmp_path):
+    with pytest.raises(InputError, match="--log-every: must be at least 1, got 0"):
+        Trainer(_config(tiny_corpus, tmp_path, log_every=0))
+    assert not (tmp_path / "log.jsonl").exists()

@@ -120,6 +120,7 @@ def _main(argv) -> int:
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
         return 0
     config = config_from_args(args)
+    config.check()  # a value no run can use fails here, in one line
     Corpus(config.corpus)  # a missing corpus fails here, in one line
     metrics = train(config, resume=args.resume)
     json.dump(metrics, sys.stdout, indent=1)
