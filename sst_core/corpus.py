@@ -50,6 +50,7 @@ SPLITS = (
 )
 REST_ARRAYS = ("rest_vertices", "bone_poses", "floor_shift", "stride", "neutral")
 INDEX_ARRAYS = ("source", "target", "motion", "frame", "identity_motion", "identity_frame")
+IDENTITY_POSE_SEED = 20261215  # seeds the fixed identity poses (Corpus.identity_pose_set)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -365,6 +366,24 @@ class Corpus:
         split_of = np.array(self.identity_split)
         return ids[split_of == source], ids[split_of == target], self._motions_of(motion_splits)
 
+    def identity_pose_set(self, split: str, count: int) -> tuple:
+        """The fixed identity poses of :meth:`sample`'s ``identity_poses``.
+
+        ``count`` (motion, frame) pairs drawn uniformly from the frames of the split's
+        keyframed motions, with a generator seeded by the count alone, so every run and
+        every resume of a run draws from the same set.
+
+        Returns
+        -------
+        tuple
+            ``(motion indices (count,), frame indices (count,))``.
+        """
+        motions = self._motions_of(split_definition(split)[2])
+        keyframed = [m for m in motions if not self.motions[m]["split"].startswith("random")]
+        rng = np.random.default_rng([IDENTITY_POSE_SEED, count])
+        chosen = rng.choice(np.asarray(keyframed or motions), count)
+        return chosen, self._frames(chosen, rng)
+
     def _frames(self, motions: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return np.array([rng.integers(self.motions[m]["frames"]) for m in motions])
 
@@ -375,6 +394,7 @@ class Corpus:
         rng: np.random.Generator,
         identity_posed: float = 0.0,
         random_share: float | None = None,
+        identity_poses: int = 0,
     ) -> Triplets:
         """Draw a batch of triplets, posed on demand.
 
@@ -393,6 +413,12 @@ class Corpus:
         random_share : float, optional
             Probability, per triplet, of a random clip rather than a keyframed one; by
             default every motion of the split is equally likely.
+        identity_poses : int
+            Where the identity is shown posed, draw its pose from a fixed set of this many
+            (motion, frame) pairs of the split's keyframed motions instead of from any
+            frame (0, the default: any frame). The set is the same for every identity and
+            every call (:meth:`identity_pose_set`), so a posed identity recurs and what is
+            computed from it once can be kept (``TrainConfig.identity_poses``).
         """
         sources, targets, motions = self.members(split)
         source = rng.choice(sources, batch)
@@ -424,8 +450,14 @@ class Corpus:
         pose_motions = own if identity_splits is None else self._motions_of(identity_splits)
         chance = identity_posed if identity_splits is None else 1.0
         shown = rng.random(batch) < chance
-        identity_motion = np.where(shown, rng.choice(pose_motions, batch), -1)
-        identity_frame = np.where(shown, self._frames(np.maximum(identity_motion, 0), rng), -1)
+        if identity_poses and identity_splits is None:
+            set_motions, set_frames = self.identity_pose_set(split, identity_poses)
+            pick = rng.integers(identity_poses, size=batch)
+            identity_motion = np.where(shown, set_motions[pick], -1)
+            identity_frame = np.where(shown, set_frames[pick], -1)
+        else:
+            identity_motion = np.where(shown, rng.choice(pose_motions, batch), -1)
+            identity_frame = np.where(shown, self._frames(np.maximum(identity_motion, 0), rng), -1)
         identity = self.neutral(target)
         if shown.any():
             identity[shown] = self.pose_frames(

@@ -52,6 +52,7 @@ import collections
 import dataclasses
 import functools
 import hashlib
+import itertools
 import threading
 
 import numpy as np
@@ -73,6 +74,9 @@ SMOOTHING_LENGTH_M = 0.07
 # an identity this far (RMSE) from its de-posed mesh is read as it is, this far de-posed
 DEPOSE_FROM_M, DEPOSE_FULL_M = 0.06, 0.09
 DEPOSED_CACHE = 128  # de-posed poses kept by BaseResidual.deposed_pose (300 KB each here)
+# a pose is found again among them where its canonical vertices (_pose_signature) are
+# all this close to a kept one's; the first SIGNATURE_VERTICES are compared first
+SIGNATURE_VERTICES, SAME_POSE_M = 64, 1e-6
 
 
 @dataclasses.dataclass
@@ -147,11 +151,16 @@ def _diffuse(x: torch.Tensor, operator, steps: int) -> torch.Tensor:
     return torch.as_tensor(y, dtype=x.dtype).to(x.device)
 
 
-def _pose_key(pose: np.ndarray) -> str:
-    """A digest of a mesh ``(V, 3)`` that does not change when it is moved or turned about Z."""
+def _pose_signature(pose: np.ndarray) -> np.ndarray:
+    """A mesh ``(V, 3)`` in its canonical frame, float32.
+
+    The same, to rounding error (nanometres), wherever the mesh stands and whichever way
+    it faces. Two are compared within :data:`SAME_POSE_M` (:meth:`BaseResidual._kept_pose`),
+    not hashed: a digest of rounded coordinates changes whenever one coordinate of the
+    thousands lies at a rounding boundary.
+    """
     mesh = torch.as_tensor(pose)[None]
-    canonical = identity_frame(mesh).to_canonical(mesh)[0].numpy()
-    return hashlib.sha1(np.round(canonical, 5).tobytes()).hexdigest()
+    return identity_frame(mesh).to_canonical(mesh)[0].numpy().astype(np.float32)
 
 
 class BaseResidual(Generator):
@@ -190,6 +199,7 @@ class BaseResidual(Generator):
         self.anchor_gate = nn.Parameter(torch.ones(3))  # per axis
         self._transfers: dict = {}
         self._deposed: collections.OrderedDict = collections.OrderedDict()  # deposed_pose
+        self._deposed_keys = itertools.count()
         self._deposed_lock = threading.Lock()
         # (faces digest, (V, 3) vertices): the reference body in the neutral pose for
         # :meth:`depose`, set from the checkpoint by sst_core.checkpoint.load_checkpoint
@@ -260,9 +270,9 @@ class BaseResidual(Generator):
 
         The result does not depend on where the pose stands or which way it faces (the
         transfer reads rotations and edges alike), so it is kept for the last
-        :data:`DEPOSED_CACHE` poses, keyed by the pose in a frame of its own: the
-        explorer runs the same frames again for every new identity. In training mode
-        nothing is kept (every pair has a pose of its own).
+        :data:`DEPOSED_CACHE` poses, found again by the pose's vertices in a frame of its
+        own (:func:`_pose_signature`): the explorer runs the same frames again for every
+        new identity. In training mode nothing is kept (every pair has a pose of its own).
         """
         faces_np = faces.detach().cpu().numpy() if torch.is_tensor(faces) else np.asarray(faces)
         reference = self.reference_for(faces_np, pose.shape[1])
@@ -273,20 +283,34 @@ class BaseResidual(Generator):
         transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
         if self.training:  # training draws a new pose for every pair: nothing to keep
             return transfer(pose, np.broadcast_to(ref, pose.shape))  # (B, V, 3)
-        keys = [_pose_key(p) for p in pose]
+        signatures = [_pose_signature(p) for p in pose]
         with self._deposed_lock:  # training draws its next batch in a second thread
-            missing = [b for b, key in enumerate(keys) if key not in self._deposed]
+            keys = [self._kept_pose(signature) for signature in signatures]
+            missing = [b for b, key in enumerate(keys) if key is None]
             if missing:
                 rows = pose[missing]
                 for b, mesh in zip(missing, transfer(rows, np.broadcast_to(ref, rows.shape))):
-                    self._deposed[keys[b]] = mesh
+                    keys[b] = next(self._deposed_keys)
+                    self._deposed[keys[b]] = (signatures[b], mesh)
             out = []
             for key in keys:
                 self._deposed.move_to_end(key)
-                out.append(self._deposed[key])
+                out.append(self._deposed[key][1])
             while len(self._deposed) > DEPOSED_CACHE:
                 self._deposed.popitem(last=False)
         return np.stack(out)  # (B, V, 3)
+
+    def _kept_pose(self, signature: np.ndarray) -> int | None:
+        """The key of the kept de-posed pose with this :func:`_pose_signature`, or None."""
+        head = signature[:SIGNATURE_VERTICES]
+        for key, (kept, _) in self._deposed.items():
+            if kept.shape != signature.shape:
+                continue
+            if np.abs(kept[:SIGNATURE_VERTICES] - head).max() > SAME_POSE_M:
+                continue  # most kept poses are told apart by their first vertices
+            if np.abs(kept - signature).max() <= SAME_POSE_M:
+                return key
+        return None
 
     def reference_for(self, faces, n_vertices: int) -> np.ndarray | None:
         """The neutral reference body of a topology: the checkpoint's, else anny's, else None."""

@@ -104,6 +104,14 @@ class TrainConfig:
         identities (:meth:`~sst_core.residual.BaseResidual.attach_deposer`), as a model
         exported with it does at inference; ``--export`` embeds it (by default the
         run's own).
+    identity_poses : int
+        Draw the posed identities' poses from a fixed set of this many (motion, frame)
+        pairs (:meth:`sst_core.corpus.Corpus.identity_pose_set`), the same for every
+        identity, and keep each posed identity's de-posed mesh once computed (0: any
+        frame, nothing kept). With ``depose`` this spares most of a step's de-posing
+        (two thirds of a batch's drawing with a de-poser); the kept meshes take
+        ``identities * identity_poses * V * 12`` bytes (170 MB for 36 identities, 32
+        poses, 12,272 vertices).
     random_share : float
         Probability, per triplet, that the pose comes from a random clip
         (:mod:`sst_core.motions.random_poses`) rather than the keyframed library.
@@ -164,6 +172,7 @@ class TrainConfig:
     identity_posed: float = 0.5
     depose: bool = False
     deposer: str = ""
+    identity_poses: int = 0
     random_share: float = 0.5
     normals: bool = True
     base_rotations: str = "identity"
@@ -199,6 +208,7 @@ class TrainConfig:
             "steps": 1, "batch": 1, "max_vertices": 1, "dist_vertices": 1,
             "val_every": 1, "val_triplets": 1, "ckpt_every": 1, "log_every": 1,
             "warmup": 0, "keep_every": 0, "stop_at": 0, "threads": 0, "minutes": 0,
+            "identity_poses": 0,
         }  # fmt: skip
         for name, low in at_least.items():
             if getattr(self, name) < low:
@@ -462,6 +472,7 @@ class Trainer:
             self.generator.attach_deposer(build_deposer(inner, self.generator.reference))
         self.base = self.generator.with_base if reads_base else None
         self.depose = self.generator.depose if reads_base and config.depose else None
+        self._kept_deposed = {}  # (body, motion, frame) -> de-posed mesh: see kept_deposed
         self.batch_rng = torch.Generator().manual_seed(config.seed * 1000 + 500 + self.rank)
         self._prefetch = ThreadPoolExecutor(1) if self.base is not None else None
         self._next = None
@@ -517,12 +528,40 @@ class Trainer:
             triplets = self.deposing(self.corpus.sample("train", cfg.batch, self.rng, 1.0))
         else:
             triplets = self.corpus.sample(
-                "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share
-            )
+                "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share,
+                cfg.identity_poses,
+            )  # fmt: skip
+        depose = self.depose
+        if depose is not None and cfg.identity_poses and cfg.task == "transfer":
+            triplets, depose = self.kept_deposed(triplets), None  # all de-posed now
         return make_batch(
             triplets, self.edges, cfg.max_vertices, generator, self.device, self.faces,
-            whole_pose=self.generator.pools_pose, base=self.base, depose=self.depose,
+            whole_pose=self.generator.pools_pose, base=self.base, depose=depose,
         )  # fmt: skip
+
+    def kept_deposed(self, triplets: Triplets) -> Triplets:
+        """``triplets`` with their posed identities de-posed, each computed once per run.
+
+        A posed identity is one training body in one of the fixed identity poses
+        (``TrainConfig.identity_poses``), so it recurs; its de-posed mesh (a frozen
+        de-poser's or the rotation transfer's, both fixed for the run) is kept by body,
+        motion and frame. Each is computed alone, so it does not depend on which others
+        shared its batch, and a resumed run reads the same meshes.
+        """
+        rows = np.flatnonzero(triplets.identity_motion >= 0)
+        if not len(rows):
+            return triplets
+        identity = triplets.identity.clone()
+        for row in rows:
+            key = (
+                int(triplets.target[row]),
+                int(triplets.identity_motion[row]),
+                int(triplets.identity_frame[row]),
+            )
+            if key not in self._kept_deposed:
+                self._kept_deposed[key] = self.depose(identity[row : row + 1], self.corpus.faces)[0]
+            identity[row] = self._kept_deposed[key]
+        return dataclasses.replace(triplets, identity=identity)
 
     def deposing(self, triplets: Triplets) -> Triplets:
         """Triplets of the de-posing task (``TrainConfig.task``) from posed identities."""

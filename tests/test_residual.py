@@ -168,6 +168,52 @@ def test_residual_training_saves_loads_and_resumes_exactly(tiny_corpus, tmp_path
     assert torch.isfinite(out).all()
 
 
+def test_kept_deposed_identities_are_the_deposed_meshes_computed_once(tiny_corpus, tmp_path):
+    trainer = Trainer(_config(tiny_corpus, tmp_path, depose=True, identity_poses=2, batch=4))
+    corpus = trainer.corpus
+    calls = []
+    depose = trainer.depose
+    trainer.depose = lambda meshes, faces: calls.append(len(meshes)) or depose(meshes, faces)
+    t = corpus.sample("train", 4, np.random.default_rng(0), 1.0, 0.5, identity_poses=2)
+    kept = trainer.kept_deposed(t)
+    assert (t.identity_motion >= 0).all() and calls == [1] * len(calls)
+    keys = set(zip(t.target.tolist(), t.identity_motion.tolist(), t.identity_frame.tolist()))
+    assert len(calls) == len(keys) == len(trainer._kept_deposed)  # one call per posed body
+    torch.testing.assert_close(kept.identity, depose(t.identity, corpus.faces))
+    assert torch.equal(kept.pose, t.pose) and torch.equal(kept.gt, t.gt)
+    before = len(calls)
+    assert torch.equal(trainer.kept_deposed(t).identity, kept.identity)
+    assert len(calls) == before  # read back, not computed again
+    # a drawn batch is the one make_batch builds with de-posing on the same triplets
+    trainer.rng = np.random.default_rng(1)
+    batch = trainer._draw(torch.Generator().manual_seed(0))
+    trainer.rng = np.random.default_rng(1)
+    cfg = trainer.config
+    again = corpus.sample("train", cfg.batch, trainer.rng, cfg.identity_posed, cfg.random_share, 2)
+    expected = make_batch(
+        again, trainer.edges, cfg.max_vertices, torch.Generator().manual_seed(0), "cpu",
+        trainer.faces, base=trainer.base, depose=depose,
+    )  # fmt: skip
+    torch.testing.assert_close(batch.identity, expected.identity)
+    torch.testing.assert_close(batch.pose, expected.pose)
+    posed = again.identity_motion >= 0
+    drawn = zip(again.target[posed], again.identity_motion[posed], again.identity_frame[posed])
+    assert posed.any() and all(tuple(map(int, k)) in trainer._kept_deposed for k in drawn)
+    trainer.close()
+    # and a run that keeps them resumes exactly
+    straight, staged = tmp_path / "straight", tmp_path / "staged"
+    Trainer(_config(tiny_corpus, straight, depose=True, identity_poses=2)).fit(progress=False)
+    Trainer(_config(tiny_corpus, staged, stop_at=2, depose=True, identity_poses=2)).fit(
+        progress=False
+    )
+    Trainer(_config(tiny_corpus, staged, depose=True, identity_poses=2)).fit(
+        resume=True, progress=False
+    )
+    a, b = read_checkpoint(straight / "last.pt"), read_checkpoint(staged / "last.pt")
+    for k, v in a["generator"].items():
+        torch.testing.assert_close(b["generator"][k], v, rtol=1e-6, atol=1e-7)
+
+
 def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, tmp_path):
     deposer_run, transfer_run = tmp_path / "deposer", tmp_path / "transfer"
     trainer = Trainer(_config(tiny_corpus, deposer_run, task="depose", val_every=2))
@@ -445,6 +491,10 @@ def test_deposed_poses_are_kept_for_the_same_pose_moved_or_turned(tiny_corpus):
     again = model.deposed_pose(moved, corpus.faces)
     assert len(model._deposed) == 2  # both meshes were found again
     np.testing.assert_array_equal(again, first)
+    nudged = pose.copy()
+    nudged[:, :: len(pose[0]) // 7] += 1e-4  # a tenth of a millimetre on a few vertices
+    model.deposed_pose(nudged, corpus.faces)
+    assert len(model._deposed) == 4  # another pose, not one of the kept ones
     # what was kept is what a fresh model computes for the moved poses
     fresh = _model(base_rotations="pose").deposed_pose(moved, corpus.faces)
     np.testing.assert_allclose(fresh, first, atol=1e-8)
