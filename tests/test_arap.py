@@ -10,6 +10,8 @@ from sst_core.arap import (
     MIN_WEIGHT,
     ArapFit,
     ArapMethod,
+    _polar_newton,
+    _svd_rotations,
     arap_transfer,
     best_rotations,
     cotangent_weights,
@@ -158,6 +160,29 @@ def test_best_rotations_are_optimal_rotations_including_reflections():
     for _ in range(200):  # no random rotation does better
         q = random_rotation(rng)
         assert (np.einsum("ab,nba->n", q, cov) <= best + 1e-12).all()
+
+
+def test_best_rotations_newton_path_equals_the_svd_and_degenerate_ones_fall_back():
+    rng = np.random.default_rng(3)
+    near = np.eye(3) + 0.3 * rng.standard_normal((400, 3, 3))  # 1-rings: det C > 0
+    near[:5] *= 1e-9  # tiny but well conditioned
+    v = rng.standard_normal((3, 3))
+    degenerate = np.stack([
+        np.zeros((3, 3)),
+        np.outer(v[0], v[1]),  # rank 1
+        np.outer(v[0], v[1]) + np.outer(v[1], v[2]),  # rank 2: a flat 1-ring
+        np.diag([1.0, 1.0, 1e-9]),  # nearly flat
+        np.diag([1.0, 1e-5, 1e-5]),
+    ])  # fmt: skip
+    cov = np.concatenate([near, degenerate])
+    rot = best_rotations(cov.reshape(5, 81, 3, 3)).reshape(-1, 3, 3)  # any leading shape
+    expected = _svd_rotations(cov.copy())
+    np.testing.assert_allclose(rot, expected, atol=1e-12)
+    _, done = _polar_newton(cov)
+    positive = np.linalg.det(near) > 0
+    assert positive.mean() > 0.9 and (done[:400] == positive).all()
+    assert not done[400:].any()  # reflections and degenerate ones took the SVD
+    np.testing.assert_allclose(np.linalg.det(rot), 1.0, atol=1e-12)
 
 
 @pytest.mark.parametrize("mesh", [grid_mesh, blob_mesh])
