@@ -315,6 +315,7 @@ class Corpus:
             rest["rest_vertices"], rest["bone_poses"], rest["floor_shift"], rest["stride"]
         )
         self._motion_cache = {}
+        self._identity_pose_sets = {}  # (split, count) -> identity_pose_set's answer
 
     @property
     def n_vertices(self) -> int:
@@ -378,11 +379,13 @@ class Corpus:
         tuple
             ``(motion indices (count,), frame indices (count,))``.
         """
-        motions = self._motions_of(split_definition(split)[2])
-        keyframed = [m for m in motions if not self.motions[m]["split"].startswith("random")]
-        rng = np.random.default_rng([IDENTITY_POSE_SEED, count])
-        chosen = rng.choice(np.asarray(keyframed or motions), count)
-        return chosen, self._frames(chosen, rng)
+        if (split, count) not in self._identity_pose_sets:  # drawn once, read every step
+            motions = self._motions_of(split_definition(split)[2])
+            keyframed = [m for m in motions if not self.motions[m]["split"].startswith("random")]
+            rng = np.random.default_rng([IDENTITY_POSE_SEED, count])
+            chosen = rng.choice(np.asarray(keyframed or motions), count)
+            self._identity_pose_sets[split, count] = (chosen, self._frames(chosen, rng))
+        return self._identity_pose_sets[split, count]
 
     def _frames(self, motions: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return np.array([rng.integers(self.motions[m]["frames"]) for m in motions])
