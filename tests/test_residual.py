@@ -19,7 +19,7 @@ from sst_core.frames import identity_frame, rotation_z
 from sst_core.geometry import mesh_edges
 from sst_core.metrics import rmse, rmse_centred
 from sst_core.model import PRESETS, ModelConfig
-from sst_core.residual import BaseResidual
+from sst_core.residual import SIGNATURE_VERTICES, BaseResidual
 from sst_core.train import TrainConfig, Trainer, make_batch
 from sst_core.transfer import run_model
 
@@ -492,7 +492,10 @@ def test_deposed_poses_are_kept_for_the_same_pose_moved_or_turned(tiny_corpus):
     assert len(model._deposed) == 2  # both meshes were found again
     np.testing.assert_array_equal(again, first)
     nudged = pose.copy()
-    nudged[:, :: len(pose[0]) // 7] += 1e-4  # a tenth of a millimetre on a few vertices
+    # two vertices past those compared first, a tenth of a millimetre up and down (the
+    # centroid and heading, so the canonical frame, stay as they were)
+    nudged[:, SIGNATURE_VERTICES + 10, 2] += 1e-4
+    nudged[:, SIGNATURE_VERTICES + 20, 2] -= 1e-4
     model.deposed_pose(nudged, corpus.faces)
     assert len(model._deposed) == 4  # another pose, not one of the kept ones
     # what was kept is what a fresh model computes for the moved poses
