@@ -118,8 +118,9 @@ def best_rotations(covariance: np.ndarray) -> np.ndarray:
 
     Where ``det C`` is clearly positive (nearly every 1-ring of a mesh) ``R`` is the
     orthogonal polar factor of ``C^T``, found by Newton's iteration
-    (:func:`_polar_newton`), three times faster than numpy's batched SVD of 3x3
-    matrices and equal to it to 1e-13; the rest (reflections, flat or degenerate
+    (:func:`_polar_newton`), 2.6 times faster than numpy's batched SVD of 3x3
+    matrices on a rotation transfer's covariances and equal to it to 1e-13
+    (``bench/bench_rotations.py``); the rest (reflections, flat or degenerate
     covariances, any that has not converged) take the SVD.
 
     Parameters

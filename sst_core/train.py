@@ -211,16 +211,17 @@ class TrainConfig:
             "identity_poses": 0,
         }  # fmt: skip
         for name, low in at_least.items():
-            if getattr(self, name) < low:
-                raise InputError(_flag(name), f"must be at least {low}, got {getattr(self, name)}")
+            value = getattr(self, name)
+            if value < low:
+                raise InputError(cli_flag(name), f"must be at least {low}, got {value}")
         for name in ("lr", "d_lr"):
             if not getattr(self, name) > 0:
-                raise InputError(_flag(name), f"must be positive, got {getattr(self, name)}")
+                raise InputError(cli_flag(name), f"must be positive, got {getattr(self, name)}")
         if not 0 <= self.lr_min <= self.lr:
-            raise InputError(_flag("lr_min"), f"must lie in [0, --lr], got {self.lr_min}")
+            raise InputError(cli_flag("lr_min"), f"must lie in [0, --lr], got {self.lr_min}")
         for name in ("identity_posed", "random_share"):
             if not 0 <= getattr(self, name) <= 1:
-                raise InputError(_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
+                raise InputError(cli_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
         for name, value in dataclasses.asdict(self.weights).items():
             if value < 0:
                 raise InputError(f"--w-{name}", f"must not be negative, got {value}")
@@ -239,8 +240,8 @@ class TrainConfig:
 RENAMED = {"vertices": "max_vertices", "identity_frame": "identity_posed"}
 
 
-def _flag(name: str) -> str:
-    """The command-line flag of a :class:`TrainConfig` field."""
+def cli_flag(name: str) -> str:
+    """The command-line flag of a :class:`TrainConfig` field (``sst-train --val-every``)."""
     return "--" + name.replace("_", "-")
 
 

@@ -21,7 +21,7 @@ from sst_core.cli.common import run
 from sst_core.corpus import Corpus
 from sst_core.model import PRESETS
 from sst_core.residual import BASE_ROTATIONS
-from sst_core.train import LOSS_KINDS, TASKS, TrainConfig, train
+from sst_core.train import LOSS_KINDS, TASKS, TrainConfig, cli_flag, train
 
 
 def field_help(cls) -> dict:
@@ -65,7 +65,7 @@ def parser() -> argparse.ArgumentParser:
             "task": {"choices": list(TASKS)},
         }
         kwargs = dict(kwargs.get(field.name, {}), help=helps.get(field.name, " ") or " ")
-        flag = f"--{field.name.replace('_', '-')}"
+        flag = cli_flag(field.name)
         if isinstance(value, bool):
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value, **kwargs)
         else:
