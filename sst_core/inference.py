@@ -56,7 +56,7 @@ from __future__ import annotations
 import torch
 
 from sst_core.model import Generator
-from sst_core.residual import BASE_CHANNELS, BaseResidual
+from sst_core.residual import BaseResidual, input_channels
 
 CHUNK = 2048  # vertices per chunk: measured best of 1024-4096 (bench/bench_infer.py)
 
@@ -164,7 +164,7 @@ def fast_deform(model: Generator, pose_in: torch.Tensor, style, chunk: int = CHU
         raise TypeError(
             f"fast_deform computes Generator.deform; a {type(model).__name__} has its own deform"
         )
-    channels = BASE_CHANNELS if residual else model.config.in_channels
+    channels = input_channels(model.config) if residual else model.config.in_channels
     if pose_in.ndim != 3 or pose_in.shape[2] != channels:
         raise ValueError(f"pose_in must be (B, V, {channels}), got {tuple(pose_in.shape)}")
     if chunk < 1:
@@ -191,7 +191,7 @@ def _assemble(model: BaseResidual, inputs, local, encoded, logits, code) -> torc
     """One item's :meth:`BaseResidual.deform` from its network's parts, ``(V, 3)``."""
     c = model.config.in_channels
     base = inputs[:, c : c + 3]
-    rotation = inputs[:, 2 * c :].unflatten(-1, (3, 3))  # (V, 3, 3)
+    rotation = inputs[:, 2 * c : 2 * c + 9].unflatten(-1, (3, 3))  # (V, 3, 3)
     offsets = (rotation @ local[..., None])[..., 0]
     weights = torch.softmax(logits, dim=0)  # (V,)
     gap = inputs[:, :3] - base

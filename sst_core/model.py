@@ -50,6 +50,11 @@ class ModelConfig:
         pose's. ``"pose"``: from the posed body's own, de-posed into the neutral pose,
         so that the two bodies' difference in build (and the identity's garments) does
         not turn the rotations (``bench/bench_base.py``).
+    context : tuple of float
+        :class:`~sst_core.residual.BaseResidual` only: lengths in metres, ascending, over
+        which each vertex's 1-ring rotation and its pose-minus-base gap are also averaged
+        along the surface and read by the encoder beside the vertex's own, so that a
+        vertex sees how its neighbourhood bends. Empty: each vertex reads its own alone.
     """
 
     encoder: tuple = (64, 128, 1024)
@@ -58,6 +63,7 @@ class ModelConfig:
     discriminator: tuple = (64, 128, 256)
     normals: bool = False
     base_rotations: str = "identity"
+    context: tuple = ()
 
     @property
     def in_channels(self) -> int:

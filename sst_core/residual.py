@@ -68,6 +68,8 @@ from sst_core.model import Generator, ModelConfig
 CODE = 128  # width of the identity's pooled code and of the placement MLP
 BASE_ROTATIONS = ("identity", "pose")  # where the base reads its rotations from
 BASE_CHANNELS = 21  # per vertex: pose xyz + normal, base xyz + normal, 1-ring rotation
+# per length of ModelConfig.context: the 1-ring rotation (9) and pose - base (3), averaged
+CONTEXT_CHANNELS = 12
 # the correction of a whole mesh is diffused over this length before it is added
 # (:meth:`BaseResidual.smooth_correction`); 40 steps on anny's 12,272-vertex topology
 SMOOTHING_LENGTH_M = 0.07
@@ -151,6 +153,23 @@ def _diffuse(x: torch.Tensor, operator, steps: int) -> torch.Tensor:
     return torch.as_tensor(y, dtype=x.dtype).to(x.device)
 
 
+def input_channels(config: ModelConfig) -> int:
+    """Channels per vertex a :class:`BaseResidual` of ``config`` reads (``with_base``)."""
+    return BASE_CHANNELS + CONTEXT_CHANNELS * len(config.context)
+
+
+def _mean_edge(mesh: torch.Tensor, transfer: RotationTransfer) -> float:
+    """Mean edge length of ``mesh (..., V, 3)`` (every mesh of a batch together)."""
+    src, dst = torch.as_tensor(transfer.src), torch.as_tensor(transfer.dst)
+    mesh = mesh.detach().cpu()
+    return float((mesh[..., src, :] - mesh[..., dst, :]).norm(dim=-1).mean())
+
+
+def _diffusion_steps(length: float, edge: float) -> int:
+    """Half-steps to the 1-ring mean that spread a value over about ``length`` metres."""
+    return int(round((length / max(edge, 1e-9)) ** 2))
+
+
 def _pose_signature(pose: np.ndarray) -> np.ndarray:
     """A mesh ``(V, 3)`` in its canonical frame, float32.
 
@@ -184,7 +203,11 @@ class BaseResidual(Generator):
             )
         super().__init__(config)
         c = config.in_channels
-        self.encoder[0] = nn.Conv1d(BASE_CHANNELS, config.encoder[0], 1)  # pose, base, R
+        if any(b <= a for a, b in zip(config.context, config.context[1:])) or any(
+            length <= 0 for length in config.context
+        ):
+            raise ValueError(f"context lengths must be positive, ascending; got {config.context}")
+        self.encoder[0] = nn.Conv1d(input_channels(config), config.encoder[0], 1)
         self.identity_points = nn.Sequential(
             nn.Conv1d(c, CODE // 2, 1), nn.ReLU(), nn.Conv1d(CODE // 2, CODE, 1), nn.ReLU()
         )
@@ -246,8 +269,9 @@ class BaseResidual(Generator):
         Returns
         -------
         torch.Tensor
-            ``(B, V, BASE_CHANNELS)``: pose xyz, pose normal, base xyz, base normal, and
-            the row-major rotation from the identity's 1-ring to the pose's.
+            ``(B, V, input_channels(config))``: pose xyz, pose normal, base xyz, base
+            normal, the row-major rotation from the identity's 1-ring to the pose's, and
+            the :meth:`context` at each of ``config.context``'s lengths.
         """
         faces = torch.as_tensor(faces, dtype=torch.int64, device=pose.device)
         transfer = self.transfer_for(faces, pose.shape[1])
@@ -257,7 +281,46 @@ class BaseResidual(Generator):
         base, rot = transfer(ident, posed, rotations=True, rest=rest)
         base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
         rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
-        return torch.cat([pose, base, vertex_normals(base, faces), rot], dim=-1)
+        inputs = torch.cat([pose, base, vertex_normals(base, faces), rot], dim=-1)
+        if not self.config.context:
+            return inputs
+        return torch.cat([inputs, self.context(inputs, transfer)], dim=-1)
+
+    def context(self, inputs: torch.Tensor, transfer: RotationTransfer) -> torch.Tensor:
+        """What each vertex's neighbourhood does, ``(B, V, CONTEXT_CHANNELS * len(context))``.
+
+        The network reads every vertex on its own (training sees random vertex subsets),
+        so near a joint a vertex knows its own rotation but not how fast the rotations
+        change around it. This gives it that: its 1-ring rotation and its gap from the
+        pose to the base (``pose - base``), each diffused along the surface over every
+        length of ``config.context`` (the steps of :meth:`smooth_correction`, counted from
+        each mesh's own mean edge, so a length means the same on any topology and a
+        mesh gets the same answer alone as in a batch). Computed on whole meshes, before
+        any subset is cut; in the canonical frame, so it moves and turns with the pose.
+        """
+        c = self.config.in_channels
+        gap = inputs[..., :3] - inputs[..., c : c + 3]
+        values = torch.cat([inputs[..., 2 * c : 2 * c + 9], gap], dim=-1)  # (B, V, 12)
+        values = values.detach().cpu().float().numpy().transpose(1, 0, 2).copy()  # (V, B, 12)
+        n, b, k = values.shape
+        edges = [_mean_edge(mesh, transfer) for mesh in inputs[..., c : c + 3]]
+        steps = np.array([[_diffusion_steps(d, e) for e in edges] for d in self.config.context])
+        operator = transfer.neighbour_mean.astype(np.float32)
+        walked, out = np.zeros(b, dtype=int), []
+        for target in steps:  # (B,): every mesh walks its own number of steps
+            while (walked < target).any():
+                items = np.nonzero(walked < target)[0]
+                if len(items) == b:  # the common case: no copy
+                    flat = values.reshape(n, -1)
+                    flat += operator @ flat
+                    flat *= 0.5
+                else:
+                    part = values[:, items].reshape(n, -1)
+                    values[:, items] = (0.5 * (part + operator @ part)).reshape(n, len(items), k)
+                walked[items] += 1
+            out.append(values.copy())
+        out = np.concatenate(out, axis=2).transpose(1, 0, 2)  # (B, V, 12 * lengths)
+        return torch.as_tensor(out, dtype=inputs.dtype, device=inputs.device)
 
     def deposed_pose(self, pose: np.ndarray, faces) -> np.ndarray | None:
         """Canonical poses ``(B, V, 3)`` turned into the reference's neutral pose (or None).
@@ -403,10 +466,7 @@ class BaseResidual(Generator):
         base = inputs[..., c : c + 3]
         faces = torch.as_tensor(faces, dtype=torch.int64, device=out.device)
         transfer = self.transfer_for(faces, out.shape[1])
-        src = torch.as_tensor(transfer.src, device=base.device)
-        dst = torch.as_tensor(transfer.dst, device=base.device)
-        edge = float((base[:, src] - base[:, dst]).norm(dim=-1).mean())
-        steps = int(round((SMOOTHING_LENGTH_M / max(edge, 1e-9)) ** 2))
+        steps = _diffusion_steps(SMOOTHING_LENGTH_M, _mean_edge(base, transfer))
         b, n, _ = out.shape
         x = (out - base).transpose(0, 1).reshape(n, 3 * b)  # (V, 3B)
         x = _Diffuse.apply(x, transfer.neighbour_mean, steps)
@@ -422,7 +482,7 @@ class BaseResidual(Generator):
         """``inputs (B, V, 21)`` (:meth:`with_base`) -> the output ``(B, V, 3)``, canonical."""
         c = self.config.in_channels
         base = inputs[..., c : c + 3]
-        rotation = inputs[..., 2 * c :].unflatten(-1, (3, 3))  # (B, V, 3, 3)
+        rotation = inputs[..., 2 * c : 2 * c + 9].unflatten(-1, (3, 3))  # (B, V, 3, 3)
         features = self.features(inputs)  # (B, C, V)
         x = self.decode(features, style.modulations)  # (B, C', V)
         local = self.config.output_scale * torch.tanh(self.head(x)).transpose(1, 2)

@@ -120,6 +120,10 @@ class TrainConfig:
     base_rotations : str
         Where a base-reading model's base reads its rotations
         (:attr:`sst_core.model.ModelConfig.base_rotations`): ``identity`` or ``pose``.
+    context : tuple of float
+        Lengths in metres, ascending, over which a base-reading model also reads each
+        vertex's neighbourhood (:attr:`sst_core.model.ModelConfig.context`); empty: none.
+        A warm start from a model without them gives their weights zeros.
     loss : str
         ``"paper"`` (the paper's weighted reconstruction, edge, distance and adversarial
         terms, :class:`~sst_core.losses.LossWeights`) or ``"npt"`` (Neural Pose
@@ -176,6 +180,7 @@ class TrainConfig:
     random_share: float = 0.5
     normals: bool = True
     base_rotations: str = "identity"
+    context: tuple = ()
     loss: str = "paper"
     task: str = "transfer"
     init: str = ""
@@ -222,6 +227,11 @@ class TrainConfig:
         for name in ("identity_posed", "random_share"):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(cli_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
+        lengths = tuple(self.context)
+        if any(v <= 0 for v in lengths) or any(b <= a for a, b in zip(lengths, lengths[1:])):
+            raise InputError(
+                cli_flag("context"), f"lengths must be positive, ascending; got {lengths}"
+            )
         for name, value in dataclasses.asdict(self.weights).items():
             if value < 0:
                 raise InputError(f"--w-{name}", f"must not be negative, got {value}")
@@ -234,6 +244,7 @@ class TrainConfig:
             if old in d:
                 d[new] = d.pop(old)
         d["weights"] = LossWeights(**d.get("weights", {}))
+        d["context"] = tuple(d.get("context", ()))
         return TrainConfig(**d)
 
 
@@ -432,7 +443,10 @@ class Trainer:
         self.edges = mesh_edges(self.corpus.faces)
         torch.manual_seed(config.seed)
         self.model_config = dataclasses.replace(
-            PRESETS[config.preset], normals=config.normals, base_rotations=config.base_rotations
+            PRESETS[config.preset],
+            normals=config.normals,
+            base_rotations=config.base_rotations,
+            context=tuple(config.context),
         )
         self.faces = torch.as_tensor(self.corpus.faces) if config.normals else None
         self.generator = build_generator(config.method, self.model_config)

@@ -74,12 +74,12 @@ def test_subclasses_with_their_own_deform_are_refused():
         fast_deform(model, pose, model.style(identity))
 
 
-def perturbed_residual(seed: int = 0):
+def perturbed_residual(seed: int = 0, context: tuple = ()):
     """A BaseResidual (the shipped design) with every parameter random, heads included."""
     from sst_core.residual import BaseResidual
 
     torch.manual_seed(seed)
-    config = dataclasses.replace(PRESETS["tiny"], normals=True)
+    config = dataclasses.replace(PRESETS["tiny"], normals=True, context=context)
     model = BaseResidual(config).eval()
     with torch.no_grad():
         for p in model.parameters():  # the zero-initialised heads, anchor and placement too
@@ -228,3 +228,20 @@ def test_bad_arguments_raise():
 
 def test_docstring_examples_run():
     assert doctest.testmod(sst_core.inference).failed == 0
+
+
+def test_equals_deform_with_neighbourhood_context_channels():
+    model = perturbed_residual(context=(0.02, 0.05))  # 21 + 2 x 12 channels
+    pose, identity = residual_inputs(2, 300)
+    context = torch.rand(2, 300, 24, generator=torch.Generator().manual_seed(3), dtype=pose.dtype)
+    pose = torch.cat([pose, context], dim=-1)
+    with torch.no_grad():
+        style = model.style(identity)
+        want = model.deform(pose, style)
+        got = fast_deform(model, pose, style, chunk=128)
+        # the context is read: other context, other output; the rotation is not read from it
+        other = model.deform(torch.cat([pose[..., :21], context.flip(1)], dim=-1), style)
+    torch.testing.assert_close(got, want, atol=1e-10, rtol=0)
+    assert (other - want).abs().max() > 1e-4
+    with pytest.raises(ValueError, match=r"\(B, V, 45\)"):
+        fast_deform(model, pose[..., :21], style)

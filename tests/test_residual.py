@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch import nn
 
-from sst_core import arap
+from sst_core import arap, residual
 from sst_core.arap import BODY_AREA_M2, PULL_LENGTH, ArapFit, RotationTransfer
 from sst_core.checkpoint import export_checkpoint, load_checkpoint, read_checkpoint
 from sst_core.cli import train as train_cli
@@ -20,7 +20,7 @@ from sst_core.geometry import mesh_edges
 from sst_core.metrics import rmse, rmse_centred
 from sst_core.model import PRESETS, ModelConfig
 from sst_core.residual import SIGNATURE_VERTICES, BaseResidual
-from sst_core.train import TrainConfig, Trainer, make_batch
+from sst_core.train import TrainConfig, Trainer, make_batch, warm_start
 from sst_core.transfer import run_model
 
 
@@ -85,9 +85,10 @@ def test_residual_model_needs_normals():
         BaseResidual(PRESETS["tiny"])
 
 
-def _model(seed=0, trained=False, base_rotations="identity") -> BaseResidual:
+def _model(seed=0, trained=False, base_rotations="identity", context=()) -> BaseResidual:
     torch.manual_seed(seed)
-    config = {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": base_rotations}
+    config = {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": base_rotations,
+              "context": list(context)}  # fmt: skip
     model = BaseResidual(ModelConfig.from_dict(config))
     if trained:  # non-zero heads, so offsets and shift are not zero
         nn.init.normal_(model.head.weight, std=0.2)
@@ -505,3 +506,78 @@ def test_deposed_poses_are_kept_for_the_same_pose_moved_or_turned(tiny_corpus):
     training = _model(base_rotations="pose").train()
     np.testing.assert_array_equal(training.deposed_pose(pose, corpus.faces), first)
     assert len(training._deposed) == 0
+
+
+def test_context_is_each_vertex_neighbourhood_diffused_per_mesh(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 3)
+    model = _model(context=(0.05, 0.15))
+    inputs = _inputs_of(model, corpus, t)  # (B, V, 21 + 24)
+    assert inputs.shape[-1] == 45
+    own = torch.cat([inputs[..., 12:21], inputs[..., :3] - inputs[..., 6:9]], dim=-1)
+    near, far = inputs[..., 21:33], inputs[..., 33:45]
+    transfer = model.transfer_for(torch.as_tensor(corpus.faces), corpus.n_vertices)
+    steps = [[residual._diffusion_steps(length, residual._mean_edge(b, transfer))
+              for b in inputs[..., 6:9]] for length in (0.05, 0.15)]  # fmt: skip
+    assert all(0 < a < b for a, b in zip(*steps))  # both lengths diffuse, the second further
+    # each mesh's context is its own diffusion: by hand, one mesh at a time
+    for b in range(3):
+        values = own[b].double().numpy()
+        for step in range(max(steps[0][b], steps[1][b])):
+            if step == steps[0][b]:
+                np.testing.assert_allclose(near[b].numpy(), values, atol=1e-5)
+            values = 0.5 * (values + transfer.neighbour_mean @ values)
+        np.testing.assert_allclose(far[b].numpy(), values, atol=1e-5)
+    # a mesh alone gets what it gets in a batch (its own steps, not the batch's)
+    one = dataclasses.replace(t, pose=t.pose[1:2], identity=t.identity[1:2])
+    alone = _inputs_of(model, corpus, one)
+    torch.testing.assert_close(alone[0, :, 21:], inputs[1, :, 21:], atol=1e-6, rtol=0)
+
+    def roughness(field):  # mean squared difference across the mesh's edges
+        edges = mesh_edges(np.asarray(corpus.faces))
+        return float(((field[:, edges[:, 0]] - field[:, edges[:, 1]]) ** 2).sum(-1).mean())
+
+    assert roughness(far) < roughness(near) < roughness(own)
+
+
+def test_context_channels_warm_start_as_the_model_without_them(tiny_corpus, tmp_path):
+    corpus, t = _triplets(tiny_corpus, 2)
+    plain = _model(trained=True, base_rotations="pose")
+    path = tmp_path / "plain.pt"
+    state = {"generator": plain.state_dict(), "model_config": plain.config.to_dict()}
+    torch.save({"format": 2, **state}, path)
+    wide = _model(seed=1, base_rotations="pose", context=(0.05,))
+    warm_start(wide, str(path))
+    wide.eval()
+    with torch.no_grad():
+        want = run_model(plain, t.pose, t.identity, corpus.faces)
+        got = run_model(wide, t.pose, t.identity, corpus.faces)
+    torch.testing.assert_close(got, want, atol=1e-6, rtol=0)
+    assert wide.encoder[0].in_channels == 33 and not wide.encoder[0].weight[:, 21:].any()
+
+
+@pytest.mark.parametrize("context", [(0.0,), (0.05, 0.02), (-0.1, 0.2)])
+def test_context_lengths_must_be_positive_and_ascending(tiny_corpus, tmp_path, context):
+    with pytest.raises(ValueError, match="context lengths"):
+        _model(context=context)
+    with pytest.raises(InputError, match="--context"):
+        _config(tiny_corpus, tmp_path / "run", context=context).check()
+    assert not (tmp_path / "run").exists()
+
+
+def test_context_trains_resumes_and_loads_from_the_command_line(tiny_corpus, tmp_path):
+    out = tmp_path / "run"
+    args = ["--corpus", str(tiny_corpus), "--out", str(out), "--preset", "tiny",
+            "--method", "sst_residual", "--steps", "2", "--batch", "2", "--max-vertices", "64",
+            "--dist-vertices", "32", "--val-every", "1000", "--val-triplets", "1",
+            "--ckpt-every", "1", "--threads", "1", "--context", "0.03", "0.06"]  # fmt: skip
+    assert train_cli.main(args) == 0
+    data = read_checkpoint(out / "last.pt")
+    assert data["model_config"]["context"] == [0.03, 0.06]
+    assert TrainConfig.from_dict(data["train_config"]).context == (0.03, 0.06)
+    model = load_checkpoint(out / "last.pt")
+    assert model.config.context == (0.03, 0.06) and model.encoder[0].in_channels == 45
+    corpus, t = _triplets(tiny_corpus, 1)
+    with torch.no_grad():
+        assert torch.isfinite(run_model(model, t.pose, t.identity, corpus.faces)).all()
+    assert train_cli.main(args[:9] + ["4"] + args[10:] + ["--resume"]) == 0
+    assert read_checkpoint(out / "last.pt")["step"] == 4

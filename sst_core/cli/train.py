@@ -68,6 +68,8 @@ def parser() -> argparse.ArgumentParser:
         flag = cli_flag(field.name)
         if isinstance(value, bool):
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value, **kwargs)
+        elif isinstance(value, tuple):
+            p.add_argument(flag, type=float, nargs="*", metavar="M", default=value, **kwargs)
         else:
             p.add_argument(flag, type=type(value), default=value, **kwargs)
     p.add_argument("--no-discriminator", action="store_true", help="the paper's variant without D")
