@@ -7,11 +7,13 @@ AdaIN residual blocks conditioned per vertex on the identity) with two changes:
   by :class:`sst_core.arap.RotationTransfer`: its edges rotated by the pose's per-vertex
   rotations and integrated, its lowest vertex on the pose's floor. The encoder reads the
   pose, the base (coordinates and normals of both) and each vertex's 1-ring rotation
-  from the identity to the pose (21 channels). The decoder's offsets are read in the
-  identity's frame and turned by that rotation, so a correction learnt on a limb follows
-  the limb, and the output is ``base + R offsets + shift``. With its zero-initialised
-  heads the untrained network answers the base, so training starts at the geometric
-  fit's error (23 mm centred on val_unseen_identity, where a zero-head
+  from the identity to the pose (21 channels), and with ``ModelConfig.context`` that
+  rotation and ``pose - base`` diffused over the surface around each vertex
+  (:meth:`BaseResidual.context`, 12 channels per length). The decoder's offsets are
+  read in the identity's frame and turned by that rotation, so a correction learnt on a
+  limb follows the limb, and the output is ``base + R offsets + shift``. With its
+  zero-initialised heads the untrained network answers the base, so training starts at
+  the geometric fit's error (23 mm centred on val_unseen_identity, where a zero-head
   :class:`~sst_core.model.Generator` starts at the copy floor's 87) and only has to learn
   what rotation transfer gets wrong: joints, where the pose's 1-rings turn with its own
   body, not the identity's, and the shrinking of a least-squares integration. Where the
@@ -158,6 +160,14 @@ def input_channels(config: ModelConfig) -> int:
     return BASE_CHANNELS + CONTEXT_CHANNELS * len(config.context)
 
 
+def context_problem(lengths) -> str | None:
+    """Why ``lengths`` cannot be a ``ModelConfig.context`` (not positive, ascending), or None."""
+    lengths = tuple(lengths)
+    if any(v <= 0 for v in lengths) or any(b <= a for a, b in zip(lengths, lengths[1:])):
+        return f"lengths must be positive, ascending; got {lengths}"
+    return None
+
+
 def _mean_edge(mesh: torch.Tensor, transfer: RotationTransfer) -> float:
     """Mean edge length of ``mesh (..., V, 3)`` (every mesh of a batch together)."""
     src, dst = torch.as_tensor(transfer.src), torch.as_tensor(transfer.dst)
@@ -203,10 +213,8 @@ class BaseResidual(Generator):
             )
         super().__init__(config)
         c = config.in_channels
-        if any(b <= a for a, b in zip(config.context, config.context[1:])) or any(
-            length <= 0 for length in config.context
-        ):
-            raise ValueError(f"context lengths must be positive, ascending; got {config.context}")
+        if context_problem(config.context):
+            raise ValueError(f"context {context_problem(config.context)}")
         self.encoder[0] = nn.Conv1d(input_channels(config), config.encoder[0], 1)
         self.identity_points = nn.Sequential(
             nn.Conv1d(c, CODE // 2, 1), nn.ReLU(), nn.Conv1d(CODE // 2, CODE, 1), nn.ReLU()
@@ -479,7 +487,7 @@ class BaseResidual(Generator):
         return ResidualStyle(super().style(identity), code)
 
     def deform(self, inputs: torch.Tensor, style: ResidualStyle) -> torch.Tensor:
-        """``inputs (B, V, 21)`` (:meth:`with_base`) -> the output ``(B, V, 3)``, canonical."""
+        """``inputs (B, V, input_channels)`` (:meth:`with_base`) -> the output ``(B, V, 3)``."""
         c = self.config.in_channels
         base = inputs[..., c : c + 3]
         rotation = inputs[..., 2 * c : 2 * c + 9].unflatten(-1, (3, 3))  # (B, V, 3, 3)

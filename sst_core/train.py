@@ -47,6 +47,7 @@ from sst_core.losses import (
 from sst_core.metrics import hausdorff_batch, rmse, rmse_canonical
 from sst_core.model import PRESETS, Discriminator
 from sst_core.plots import plot_curves
+from sst_core.residual import context_problem
 from sst_core.transfer import predict
 
 CM2 = 1e4  # m² -> cm²
@@ -227,11 +228,8 @@ class TrainConfig:
         for name in ("identity_posed", "random_share"):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(cli_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
-        lengths = tuple(self.context)
-        if any(v <= 0 for v in lengths) or any(b <= a for a, b in zip(lengths, lengths[1:])):
-            raise InputError(
-                cli_flag("context"), f"lengths must be positive, ascending; got {lengths}"
-            )
+        if context_problem(self.context):
+            raise InputError(cli_flag("context"), context_problem(self.context))
         for name, value in dataclasses.asdict(self.weights).items():
             if value < 0:
                 raise InputError(f"--w-{name}", f"must not be negative, got {value}")
