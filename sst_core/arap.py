@@ -497,6 +497,7 @@ class RotationTransfer:
         adjacency = sp.csr_matrix((np.ones(h), (self.src, self.dst)), shape=(n, n))
         # each vertex's 1-ring mean, for smoothing fields over the mesh (V, V)
         self.neighbour_mean = (sp.diags(1.0 / np.maximum(degree, 1.0)) @ adjacency).tocsr()
+        self.neighbour_mean32 = self.neighbour_mean.astype(np.float32)  # for float32 fields
 
     def __call__(
         self,

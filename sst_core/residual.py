@@ -313,7 +313,7 @@ class BaseResidual(Generator):
         n, b, k = values.shape
         edges = [_mean_edge(mesh, transfer) for mesh in inputs[..., c : c + 3]]
         steps = np.array([[_diffusion_steps(d, e) for e in edges] for d in self.config.context])
-        operator = transfer.neighbour_mean.astype(np.float32)
+        operator = transfer.neighbour_mean32
         walked, out = np.zeros(b, dtype=int), []
         for target in steps:  # (B,): every mesh walks its own number of steps
             while (walked < target).any():
