@@ -213,8 +213,8 @@ class BaseResidual(Generator):
             )
         super().__init__(config)
         c = config.in_channels
-        if context_problem(config.context):
-            raise ValueError(f"context {context_problem(config.context)}")
+        if problem := context_problem(config.context):
+            raise ValueError(f"context {problem}")
         self.encoder[0] = nn.Conv1d(input_channels(config), config.encoder[0], 1)
         self.identity_points = nn.Sequential(
             nn.Conv1d(c, CODE // 2, 1), nn.ReLU(), nn.Conv1d(CODE // 2, CODE, 1), nn.ReLU()

@@ -197,6 +197,9 @@ class TrainConfig:
     amp: bool = True
     threads: int = 0
 
+    def __post_init__(self):
+        self.context = tuple(self.context)  # the command line and JSON give lists
+
     def to_dict(self) -> dict:
         """JSON-ready form."""
         return dataclasses.asdict(self)
@@ -228,8 +231,8 @@ class TrainConfig:
         for name in ("identity_posed", "random_share"):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(cli_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
-        if context_problem(self.context):
-            raise InputError(cli_flag("context"), context_problem(self.context))
+        if problem := context_problem(self.context):
+            raise InputError(cli_flag("context"), problem)
         for name, value in dataclasses.asdict(self.weights).items():
             if value < 0:
                 raise InputError(f"--w-{name}", f"must not be negative, got {value}")
@@ -242,7 +245,6 @@ class TrainConfig:
             if old in d:
                 d[new] = d.pop(old)
         d["weights"] = LossWeights(**d.get("weights", {}))
-        d["context"] = tuple(d.get("context", ()))
         return TrainConfig(**d)
 
 
@@ -444,7 +446,7 @@ class Trainer:
             PRESETS[config.preset],
             normals=config.normals,
             base_rotations=config.base_rotations,
-            context=tuple(config.context),
+            context=config.context,
         )
         self.faces = torch.as_tensor(self.corpus.faces) if config.normals else None
         self.generator = build_generator(config.method, self.model_config)

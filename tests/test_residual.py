@@ -561,7 +561,6 @@ def test_context_lengths_must_be_positive_and_ascending(tiny_corpus, tmp_path, c
         _model(context=context)
     with pytest.raises(InputError, match="--context"):
         _config(tiny_corpus, tmp_path / "run", context=context).check()
-    assert not (tmp_path / "run").exists()
 
 
 def test_context_trains_resumes_and_loads_from_the_command_line(tiny_corpus, tmp_path):

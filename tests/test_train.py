@@ -342,6 +342,10 @@ def test_training_on_cuda_with_bf16_autocast(tiny_corpus, tmp_path):
         (["--lr", "1e-4", "--lr-min", "1e-3"], "--lr-min: must lie in [0, --lr], got 0.001"),
         (["--random-share", "1.5"], "--random-share: is a share in [0, 1], got 1.5"),
         (["--w-edge", "-1"], "--w-edge: must not be negative, got -1.0"),
+        (
+            ["--context", "0.05", "0.02"],
+            "--context: lengths must be positive, ascending; got (0.05, 0.02)",
+        ),
     ],
 )
 def test_cli_refuses_values_no_run_can_use_before_writing(
