@@ -49,7 +49,10 @@ class ModelConfig:
         rotation into the pose. ``"identity"``: from the identity's 1-rings to the
         pose's. ``"pose"``: from the posed body's own, de-posed into the neutral pose,
         so that the two bodies' difference in build (and the identity's garments) does
-        not turn the rotations (``bench/bench_base.py``).
+        not turn the rotations (``bench/bench_base.py``). ``"learnt"``: as ``"pose"``,
+        de-posed further by the model's de-posing network
+        (:meth:`~sst_core.residual.BaseResidual.attach_deposer`), which keeps the body's
+        lengths better.
     context : tuple of float
         :class:`~sst_core.residual.BaseResidual` only: lengths in metres, ascending, over
         which each vertex's 1-ring rotation and its pose-minus-base gap are also averaged

@@ -19,11 +19,13 @@ AdaIN residual blocks conditioned per vertex on the identity) with two changes:
   body, not the identity's, and the shrinking of a least-squares integration. Where the
   rotations are read from is ``ModelConfig.base_rotations``: from the identity's
   1-rings to the pose's (``"identity"``), or from the posed body's own 1-rings, de-posed
-  into the reference's neutral pose, to the pose's (``"pose"``, the shipped model). The
-  second are the pose's rotations without the two builds' difference in them (a belly,
-  a garment on the identity), which turned the first: with the corpus's own neutral
-  meshes in their place the base would be at 10.5 mm centred instead of 23.2, and the
-  de-posed pose gets part of the way there (``bench/bench_base.py``).
+  into the reference's neutral pose, to the pose's (``"pose"``), or from that de-posed
+  pose corrected by the de-posing network (``"learnt"``, :meth:`BaseResidual.attach_deposer`).
+  The last two are the pose's rotations without the two builds' difference in them (a
+  belly, a garment on the identity), which turned the first: with the corpus's own
+  neutral meshes in their place the base would be at 10.5 mm centred instead of 23.2,
+  and the de-posed pose gets part of the way there (``bench/bench_base.py``), the
+  de-poser's further.
 - **a global placement head.** Every layer of the paper's generator is per vertex and
   the decoder's instance normalisations remove per-mesh means, so nothing in it can move
   the whole body by an amount that depends on the pair. Yet where a body stands follows
@@ -68,7 +70,7 @@ from sst_core.metrics import rmse
 from sst_core.model import Generator, ModelConfig
 
 CODE = 128  # width of the identity's pooled code and of the placement MLP
-BASE_ROTATIONS = ("identity", "pose")  # where the base reads its rotations from
+BASE_ROTATIONS = ("identity", "pose", "learnt")  # where the base reads its rotations from
 BASE_CHANNELS = 21  # per vertex: pose xyz + normal, base xyz + normal, 1-ring rotation
 # per length of ModelConfig.context: the 1-ring rotation (9) and pose - base (3), averaged
 CONTEXT_CHANNELS = 12
@@ -285,7 +287,7 @@ class BaseResidual(Generator):
         transfer = self.transfer_for(faces, pose.shape[1])
         ident = identity.detach().cpu().double().numpy()
         posed = pose[..., :3].cpu().double().numpy()  # (B, V, 3)
-        rest = self.deposed_pose(posed, faces) if self.config.base_rotations == "pose" else None
+        rest = None if self.config.base_rotations == "identity" else self.deposed_pose(posed, faces)
         base, rot = transfer(ident, posed, rotations=True, rest=rest)
         base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
         rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
@@ -334,7 +336,8 @@ class BaseResidual(Generator):
         """Canonical poses ``(B, V, 3)`` turned into the reference's neutral pose (or None).
 
         The posed body keeps its own build, so the rotations from these meshes' 1-rings
-        to the pose's are the pose's alone (``ModelConfig.base_rotations == "pose"``).
+        to the pose's are the pose's alone (``ModelConfig.base_rotations`` ``"pose"``, or
+        ``"learnt"``: de-posed further by the :attr:`deposer`, :meth:`_depose_poses`).
         The reference is taken into its canonical frame, the frame the identity is read
         in, so that both are turned alike. None for a topology with no known reference:
         the base then reads its rotations from the identity.
@@ -353,14 +356,14 @@ class BaseResidual(Generator):
         ref = identity_frame(ref).to_canonical(ref).numpy()
         transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
         if self.training:  # training draws a new pose for every pair: nothing to keep
-            return transfer(pose, np.broadcast_to(ref, pose.shape))  # (B, V, 3)
+            return self._depose_poses(pose, ref, transfer, faces_np)  # (B, V, 3)
         signatures = [_pose_signature(p) for p in pose]
         with self._deposed_lock:  # training draws its next batch in a second thread
             keys = [self._kept_pose(signature) for signature in signatures]
             missing = [b for b, key in enumerate(keys) if key is None]
             if missing:
-                rows = pose[missing]
-                for b, mesh in zip(missing, transfer(rows, np.broadcast_to(ref, rows.shape))):
+                rows = self._depose_poses(pose[missing], ref, transfer, faces_np)
+                for b, mesh in zip(missing, rows):
                     keys[b] = next(self._deposed_keys)
                     self._deposed[keys[b]] = (signatures[b], mesh)
             out = []
@@ -370,6 +373,23 @@ class BaseResidual(Generator):
             while len(self._deposed) > DEPOSED_CACHE:
                 self._deposed.popitem(last=False)
         return np.stack(out)  # (B, V, 3)
+
+    def _depose_poses(self, pose: np.ndarray, ref: np.ndarray, transfer, faces) -> np.ndarray:
+        """Canonical poses ``(B, V, 3)`` de-posed onto the canonical reference ``ref``.
+
+        ``"pose"``: by the rotation transfer alone. ``"learnt"``: by :meth:`depose`, with
+        its :attr:`deposer` (the rotation transfer, then the network trained to de-pose,
+        which keeps the body's lengths better: ``docs/training/README.md``), taken into
+        its own canonical frame, the frame the identity is read in.
+        """
+        if self.config.base_rotations != "learnt":
+            return transfer(pose, np.broadcast_to(ref, pose.shape))
+        if self.deposer is None:
+            raise ValueError(
+                "base_rotations 'learnt' de-poses the pose by a de-poser: none is attached"
+            )
+        mesh = self.depose(torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(faces))
+        return identity_frame(mesh).to_canonical(mesh).double().numpy()
 
     def _kept_pose(self, signature: np.ndarray) -> int | None:
         """The key of the kept de-posed pose with this :func:`_pose_signature`, or None."""

@@ -120,7 +120,8 @@ class TrainConfig:
         Feed vertex normals to the network (:attr:`sst_core.model.ModelConfig.normals`).
     base_rotations : str
         Where a base-reading model's base reads its rotations
-        (:attr:`sst_core.model.ModelConfig.base_rotations`): ``identity`` or ``pose``.
+        (:attr:`sst_core.model.ModelConfig.base_rotations`): ``identity``, ``pose`` or
+        ``learnt`` (which needs ``deposer``).
     context : tuple of float
         Lengths in metres, ascending, over which a base-reading model also reads each
         vertex's neighbourhood (:attr:`sst_core.model.ModelConfig.context`); empty: none.
@@ -233,6 +234,11 @@ class TrainConfig:
                 raise InputError(cli_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
         if problem := context_problem(self.context):
             raise InputError(cli_flag("context"), problem)
+        if self.base_rotations == "learnt" and not (self.deposer and self.depose):
+            raise InputError(
+                cli_flag("base_rotations"),
+                "'learnt' de-poses the pose by a de-poser: give --depose --deposer",
+            )
         for name, value in dataclasses.asdict(self.weights).items():
             if value < 0:
                 raise InputError(f"--w-{name}", f"must not be negative, got {value}")

@@ -109,10 +109,17 @@ def test_untrained_residual_model_answers_its_base(tiny_corpus):
     np.testing.assert_allclose(out.numpy(), base, atol=2e-5)  # float32 frames, both ways
 
 
-@pytest.mark.parametrize("base_rotations", ["identity", "pose"])
+def _deposer(seed=1) -> BaseResidual:
+    """A tiny de-posing network with non-zero heads, so it does correct its base."""
+    return _model(seed=seed, trained=True, base_rotations="pose")
+
+
+@pytest.mark.parametrize("base_rotations", ["identity", "pose", "learnt"])
 def test_residual_output_follows_moved_and_turned_inputs(tiny_corpus, base_rotations):
     corpus, t = _triplets(tiny_corpus, 2)
     model = _model(trained=True, base_rotations=base_rotations)
+    if base_rotations == "learnt":
+        model.attach_deposer(_deposer())
     with torch.no_grad():
         out = run_model(model, t.pose, t.identity, corpus.faces)
         turn = rotation_z(torch.tensor([0.9, 2.5]))
@@ -480,6 +487,30 @@ def test_base_reading_the_pose_rotations_is_the_transfer_from_the_deposed_pose(t
     assert float((out - plain).norm(dim=-1).mean()) > 1e-3  # the rotations differ
     with pytest.raises(ValueError, match="base_rotations"):
         _model(base_rotations="source")
+
+
+def test_base_reading_learnt_rotations_reads_the_pose_deposed_by_the_deposer(tiny_corpus):
+    corpus, t = _triplets(tiny_corpus, 2)
+    faces = torch.as_tensor(corpus.faces)
+    pose = identity_frame(t.pose).to_canonical(t.pose).double().numpy()
+    learnt = _model(base_rotations="learnt")
+    with pytest.raises(ValueError, match="de-poser: none is attached"):
+        learnt.deposed_pose(pose, corpus.faces)
+    learnt.attach_deposer(_deposer())
+    # the pose de-posed as an identity is (rotation transfer, then the de-poser), in its
+    # own canonical frame, the frame the identity is read in
+    with torch.no_grad():
+        deposed = learnt.depose(torch.as_tensor(pose, dtype=torch.float32), faces)
+    expected = identity_frame(deposed).to_canonical(deposed).double().numpy()
+    got = learnt.deposed_pose(pose, corpus.faces)
+    np.testing.assert_allclose(got, expected, atol=1e-5)  # float32, batched alike
+    by_transfer = _model(base_rotations="pose").deposed_pose(pose, corpus.faces)
+    assert rmse(torch.as_tensor(got), torch.as_tensor(by_transfer)).min() > 1e-3  # it acts
+    # and the base reads its rotations from it
+    with torch.no_grad():
+        out = run_model(learnt, t.pose, t.identity, corpus.faces)
+        plain = run_model(_model(base_rotations="pose"), t.pose, t.identity, corpus.faces)
+    assert float((out - plain).norm(dim=-1).mean()) > 1e-3
 
 
 def test_deposed_poses_are_kept_for_the_same_pose_moved_or_turned(tiny_corpus):

@@ -346,6 +346,10 @@ def test_training_on_cuda_with_bf16_autocast(tiny_corpus, tmp_path):
             ["--context", "0.05", "0.02"],
             "--context: lengths must be positive, ascending; got (0.05, 0.02)",
         ),
+        (
+            ["--base-rotations", "learnt", "--depose"],
+            "--base-rotations: 'learnt' de-poses the pose by a de-poser: give --depose --deposer",
+        ),
     ],
 )
 def test_cli_refuses_values_no_run_can_use_before_writing(
