@@ -14,10 +14,15 @@ oracle that knows anny's rig (the model may not use it: it must work on any topo
 and where the base's rotations are read from: the identity's 1-rings (the base), the
 posed body de-posed into the reference's neutral pose (:meth:`RotationTransfer` from the
 pose to anny's reference body), and the posed body's own neutral mesh from the corpus (an
-oracle: the pose's rotations free of the two bodies' difference in build); an identity
-given in a pose is de-posed first in that table, as the model does::
+oracle: the pose's rotations free of the two bodies' difference in build), and, with
+``--model``, the posed body de-posed by that checkpoint's de-posing network
+(``base_rotations = "learnt"``, :meth:`sst_core.residual.BaseResidual.depose`), with how
+far each de-posed pose is from the posing body's neutral mesh (both in their canonical
+frames); an identity given in a pose is de-posed first in that table, as the model does::
 
     python bench/bench_base.py --corpus corpus --count 16
+    python bench/bench_base.py --corpus corpus --count 16 --rotations-only \
+        --model sst_core/assets/sst_pretrained.pt
 """
 
 from __future__ import annotations
@@ -26,11 +31,15 @@ import argparse
 import time
 
 import numpy as np
+import torch
 from bench_arap import errors
 from harness import machine
 
 from sst_core.arap import ArapFit, RotationTransfer
+from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import Corpus
+from sst_core.frames import identity_frame
+from sst_core.metrics import rmse
 from sst_core.residual import anny_reference, faces_digest
 
 SPLITS = ("val_unseen_identity", "val_unseen_motion", "val_random_pose",
@@ -51,10 +60,55 @@ def anchored(corpus: Corpus, triplets, base: np.ndarray) -> np.ndarray:
     return out
 
 
+def canonical(meshes: np.ndarray) -> torch.Tensor:
+    """Meshes ``(B, V, 3)`` in their own canonical frames (:func:`identity_frame`)."""
+    m = torch.as_tensor(meshes, dtype=torch.float64)
+    return identity_frame(m).to_canonical(m)
+
+
+def onto(meshes: np.ndarray, frames_of: np.ndarray) -> np.ndarray:
+    """``meshes`` moved rigidly, through the canonical frames, onto ``frames_of``'s."""
+    target = torch.as_tensor(frames_of, dtype=torch.float64)
+    return identity_frame(target).to_world(canonical(meshes)).numpy()
+
+
+def rotations_table(corpus: Corpus, uniform: RotationTransfer, rows: dict, model) -> None:
+    """The base by where its rotations are read from (module docstring), per split."""
+    faces = np.asarray(corpus.faces)
+    reference = anny_reference(faces_digest(faces), corpus.n_vertices)
+    learnt = "   by the de-poser (distance to neutral: transfer / de-poser)" if model else ""
+    print(f"\n{'split':<20} {'rotations read from: identity':>30} {'de-posed pose':>14} "
+          f"{'its own neutral (oracle)':>25}{learnt}   raw / centred mm")  # fmt: skip
+    for split, (t, base) in rows.items():
+        identity, pose = t.identity.double().numpy(), t.pose.double().numpy()
+        neutral_pose = np.broadcast_to(reference, pose.shape)
+        if (t.identity_motion >= 0).any():  # rotations of the pose turn a neutral identity
+            identity = uniform(identity, neutral_pose)  # as the model de-poses it
+            base = uniform(identity, pose)
+        deposed = uniform(pose, neutral_pose)
+        own = corpus.neutral(t.source).double().numpy()
+        rests = [deposed, own]
+        if model is not None:
+            with torch.no_grad():
+                by_model = model.depose(torch.as_tensor(pose, dtype=torch.float32), faces)
+            rests.append(onto(by_model.double().numpy(), deposed))
+        cells = [errors(base, t.gt.numpy())] + [
+            errors(uniform(identity, pose, rest=rest), t.gt.numpy()) for rest in rests
+        ]
+        line = " ".join(f"{1000 * r:>14.1f} / {1000 * c:>5.1f}" for r, c in cells)
+        if model is not None:
+            gaps = [rmse(canonical(rest), canonical(own)).mean() for rest in (deposed, rests[2])]
+            line += f"   ({1000 * gaps[0]:.1f} / {1000 * gaps[1]:.1f})"
+        print(f"{split:<20} " + line)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--corpus", default="corpus")
     parser.add_argument("--count", type=int, default=16)
+    parser.add_argument("--model", help="a checkpoint with a de-poser: one more column")
+    parser.add_argument("--rotations-only", action="store_true",
+                        help="only the table of where the rotations are read from")  # fmt: skip
     args = parser.parse_args()
     print(machine())
     corpus = Corpus(args.corpus)
@@ -62,6 +116,14 @@ def main() -> None:
     start = time.perf_counter()
     uniform = RotationTransfer(faces, corpus.n_vertices)
     print(f"RotationTransfer factorisation, once per topology: {time.perf_counter() - start:.2f} s")
+    model = load_checkpoint(args.model).eval() if args.model else None
+    if args.rotations_only:
+        rows = {}
+        for split in SPLITS:
+            t = corpus.eval_triplets(split, args.count)
+            rows[split] = (t, uniform(t.identity.numpy(), t.pose.numpy()))
+        rotations_table(corpus, uniform, rows, model)
+        return
     print(f"{'split':<20} {'cotangent raw/centred':>22} {'ms/pair':>8} "
           f"{'uniform raw/centred':>20} {'ms/pair':>8} {'speed-up':>8}")  # fmt: skip
     rows = {}
@@ -95,21 +157,7 @@ def main() -> None:
         raw, cen = errors(base, t.gt.numpy())
         fixed, _ = errors(anchored(corpus, t, base), t.gt.numpy())
         print(f"{split:<20} {1000 * raw:>9.1f} {1000 * fixed:>30.1f} {1000 * cen:>8.1f}")
-    reference = anny_reference(faces_digest(faces), corpus.n_vertices)
-    print(f"\n{'split':<20} {'rotations read from: identity':>30} {'de-posed pose':>14} "
-          f"{'its own neutral (oracle)':>25}   raw / centred mm")  # fmt: skip
-    for split, (t, base) in rows.items():
-        identity, pose = t.identity.double().numpy(), t.pose.double().numpy()
-        neutral_pose = np.broadcast_to(reference, pose.shape)
-        if (t.identity_motion >= 0).any():  # rotations of the pose turn a neutral identity
-            identity = uniform(identity, neutral_pose)  # as the model de-poses it
-            base = uniform(identity, pose)
-        deposed = uniform(pose, neutral_pose)
-        own = corpus.neutral(t.source).double().numpy()
-        cells = [errors(base, t.gt.numpy())] + [
-            errors(uniform(identity, pose, rest=rest), t.gt.numpy()) for rest in (deposed, own)
-        ]
-        print(f"{split:<20} " + " ".join(f"{1000 * r:>14.1f} / {1000 * c:>5.1f}" for r, c in cells))
+    rotations_table(corpus, uniform, rows, model)
 
 
 if __name__ == "__main__":
