@@ -388,7 +388,8 @@ class BaseResidual(Generator):
             raise ValueError(
                 "base_rotations 'learnt' de-poses the pose by a de-poser: none is attached"
             )
-        mesh = self.depose(torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(faces))
+        pose = torch.as_tensor(pose, dtype=torch.float32)
+        mesh = self.depose(pose, torch.as_tensor(faces), ramp=False)
         return identity_frame(mesh).to_canonical(mesh).double().numpy()
 
     def _kept_pose(self, signature: np.ndarray) -> int | None:
@@ -412,7 +413,7 @@ class BaseResidual(Generator):
         return anny_reference(digest, n_vertices)
 
     @torch.no_grad()
-    def depose(self, identity: torch.Tensor, faces) -> torch.Tensor:
+    def depose(self, identity: torch.Tensor, faces, ramp: bool = True) -> torch.Tensor:
         """Identity meshes ``(B, V, 3)`` turned into the neutral pose, where one is known.
 
         An identity given in a pose of its own (the paper's identity mesh comes with
@@ -435,7 +436,10 @@ class BaseResidual(Generator):
         far it is from the given one (RMSE in their canonical frames): not at all below
         :data:`DEPOSE_FROM_M`, fully above :data:`DEPOSE_FULL_M`, blended between. On the
         corpus the neutral identities are 4 to 58 mm from their de-posed meshes and the
-        posed ones 91 to 572 mm (``docs/training/README.md``).
+        posed ones 91 to 572 mm (``docs/training/README.md``). ``ramp=False`` de-poses
+        every mesh fully, however close to the neutral pose: the base's rotations are
+        read from it (:meth:`_depose_poses`), and a pose 50 mm from the neutral one taken
+        as neutral would give the base no rotation at all.
         """
         faces = torch.as_tensor(faces, dtype=torch.int64)
         reference = self.reference_for(faces.cpu().numpy(), identity.shape[1])
@@ -454,6 +458,8 @@ class BaseResidual(Generator):
         deposed = onto_given(deposed)
         distance = torch.as_tensor(rmse(deposed, given))  # (B,)
         weight = ((distance - DEPOSE_FROM_M) / (DEPOSE_FULL_M - DEPOSE_FROM_M)).clamp(0, 1)
+        if not ramp:
+            weight = torch.ones_like(weight)
         posed = torch.nonzero(weight > 0)[:, 0]
         out = given + weight[:, None, None] * (deposed - given)
         if self.deposer is not None and len(posed):  # neutral identities skip the network

@@ -506,6 +506,14 @@ def test_base_reading_learnt_rotations_reads_the_pose_deposed_by_the_deposer(tin
     np.testing.assert_allclose(got, expected, atol=1e-5)  # float32, batched alike
     by_transfer = _model(base_rotations="pose").deposed_pose(pose, corpus.faces)
     assert rmse(torch.as_tensor(got), torch.as_tensor(by_transfer)).min() > 1e-3  # it acts
+    # a pose near the neutral one is de-posed all the same (as an identity it would be
+    # read as given): taken as neutral, it would give the base no rotation at all
+    neutral = corpus.neutral(t.target)
+    with torch.no_grad():
+        torch.testing.assert_close(learnt.depose(neutral, faces), neutral)
+    mesh = identity_frame(neutral).to_canonical(neutral)
+    near = learnt.deposed_pose(mesh.double().numpy(), corpus.faces)
+    assert rmse(torch.as_tensor(near), mesh.double()).min() > 1e-3
     # and the base reads its rotations from it
     with torch.no_grad():
         out = run_model(learnt, t.pose, t.identity, corpus.faces)
