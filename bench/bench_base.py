@@ -90,7 +90,8 @@ def rotations_table(corpus: Corpus, uniform: RotationTransfer, rows: dict, model
         rests = [deposed, own]
         if model is not None:
             with torch.no_grad():
-                by_model = model.depose(torch.as_tensor(pose, dtype=torch.float32), faces)
+                posed = torch.as_tensor(pose, dtype=torch.float32)
+                by_model = model.depose(posed, faces, ramp=False)  # as the base de-poses
             rests.append(onto(by_model.double().numpy(), deposed))
         cells = [errors(base, t.gt.numpy())] + [
             errors(uniform(identity, pose, rest=rest), t.gt.numpy()) for rest in rests

@@ -77,6 +77,8 @@ def test_beats_its_own_geometric_base_on_the_demo(demo):
     model = sst_core.load_pretrained()
     assert isinstance(model, BaseResidual)
     base_only = BaseResidual(model.config).eval()  # every head at zero: the base alone
+    base_only.reference = model.reference  # de-posing the poses (and any posed identity)
+    base_only.attach_deposer(model.deposer)  # as the model does
     seq, identity, faces = demo["seq"][::6], demo["identity"], demo["faces"]
     gt = demo["gt"][::6]
     ours = float(np.mean(rmse(sst_core.transfer(model, identity, seq, faces=faces), gt)))
