@@ -384,6 +384,7 @@ class BaseResidual(Generator):
         """
         if self.config.base_rotations != "learnt":
             return transfer(pose, np.broadcast_to(ref, pose.shape))
+        # depose runs the same rotation transfer first, onto the reference as it stands
         if self.deposer is None:
             raise ValueError(
                 "base_rotations 'learnt' de-poses the pose by a de-poser: none is attached"
@@ -456,10 +457,11 @@ class BaseResidual(Generator):
             return frame.to_world(identity_frame(mesh).to_canonical(mesh))
 
         deposed = onto_given(deposed)
-        distance = torch.as_tensor(rmse(deposed, given))  # (B,)
-        weight = ((distance - DEPOSE_FROM_M) / (DEPOSE_FULL_M - DEPOSE_FROM_M)).clamp(0, 1)
-        if not ramp:
-            weight = torch.ones_like(weight)
+        if ramp:
+            distance = torch.as_tensor(rmse(deposed, given))  # (B,)
+            weight = ((distance - DEPOSE_FROM_M) / (DEPOSE_FULL_M - DEPOSE_FROM_M)).clamp(0, 1)
+        else:
+            weight = torch.ones(len(given), dtype=given.dtype)
         posed = torch.nonzero(weight > 0)[:, 0]
         out = given + weight[:, None, None] * (deposed - given)
         if self.deposer is not None and len(posed):  # neutral identities skip the network
