@@ -380,11 +380,11 @@ class BaseResidual(Generator):
         ``"pose"``: by the rotation transfer alone. ``"learnt"``: by :meth:`depose`, with
         its :attr:`deposer` (the rotation transfer, then the network trained to de-pose,
         which keeps the body's lengths better: ``docs/training/README.md``), taken into
-        its own canonical frame, the frame the identity is read in.
+        its own canonical frame, the frame the identity is read in; ``depose`` runs the
+        same rotation transfer itself, so ``ref`` and ``transfer`` serve ``"pose"`` only.
         """
         if self.config.base_rotations != "learnt":
             return transfer(pose, np.broadcast_to(ref, pose.shape))
-        # depose runs the same rotation transfer first, onto the reference as it stands
         if self.deposer is None:
             raise ValueError(
                 "base_rotations 'learnt' de-poses the pose by a de-poser: none is attached"
