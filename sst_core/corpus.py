@@ -398,6 +398,7 @@ class Corpus:
         identity_posed: float = 0.0,
         random_share: float | None = None,
         identity_poses: int = 0,
+        pairs_per_pose: int = 1,
     ) -> Triplets:
         """Draw a batch of triplets, posed on demand.
 
@@ -422,9 +423,17 @@ class Corpus:
             frame (0, the default: any frame). The set is the same for every identity and
             every call (:meth:`identity_pose_set`), so a posed identity recurs and what is
             computed from it once can be kept (``TrainConfig.identity_poses``).
+        pairs_per_pose : int
+            Each pose (source, motion, frame) drawn is given to this many consecutive
+            triplets, each with a target of its own; ``batch`` must be a multiple of it.
+            What is computed from a pose is then shared by its pairs
+            (``TrainConfig.pairs_per_pose``). 1 (the default) draws as before.
         """
+        if pairs_per_pose < 1 or batch % pairs_per_pose:
+            raise ValueError(f"batch {batch} is not a multiple of pairs_per_pose {pairs_per_pose}")
+        poses = batch // pairs_per_pose
         sources, targets, motions = self.members(split)
-        source = rng.choice(sources, batch)
+        source = np.repeat(rng.choice(sources, poses), pairs_per_pose)
         target = rng.choice(targets, batch)
         if split == "train":  # a source and target that differ teach the transfer
             same = source == target
@@ -432,16 +441,17 @@ class Corpus:
                 target[same] = rng.choice(targets, int(same.sum()))
                 same = source == target
         if random_share is None:
-            motion = rng.choice(motions, batch)
+            motion = rng.choice(motions, poses)
         else:
             is_random = np.array([self.motions[m]["split"].startswith("random") for m in motions])
-            from_random = rng.random(batch) < random_share
+            from_random = rng.random(poses) < random_share
             motion = np.where(
                 from_random,
-                rng.choice(motions[is_random], batch),
-                rng.choice(motions[~is_random], batch),
+                rng.choice(motions[is_random], poses),
+                rng.choice(motions[~is_random], poses),
             )
         frame = self._frames(motion, rng)
+        motion, frame = np.repeat(motion, pairs_per_pose), np.repeat(frame, pairs_per_pose)
         posed = self.pose_frames(
             np.concatenate([source, target]), np.tile(motion, 2), np.tile(frame, 2)
         )

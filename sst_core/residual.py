@@ -194,6 +194,15 @@ def _pose_signature(pose: np.ndarray) -> np.ndarray:
     return identity_frame(mesh).to_canonical(mesh)[0].numpy().astype(np.float32)
 
 
+def _same_pose(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two :func:`_pose_signature` are of one pose, within :data:`SAME_POSE_M`."""
+    if a.shape != b.shape:
+        return False
+    if np.abs(a[:SIGNATURE_VERTICES] - b[:SIGNATURE_VERTICES]).max() > SAME_POSE_M:
+        return False  # most poses are told apart by their first vertices
+    return bool(np.abs(a - b).max() <= SAME_POSE_M)
+
+
 class BaseResidual(Generator):
     """The paper's generator, correcting a rotation-transfer base (module docstring).
 
@@ -346,7 +355,9 @@ class BaseResidual(Generator):
         transfer reads rotations and edges alike), so it is kept for the last
         :data:`DEPOSED_CACHE` poses, found again by the pose's vertices in a frame of its
         own (:func:`_pose_signature`): the explorer runs the same frames again for every
-        new identity. In training mode nothing is kept (every pair has a pose of its own).
+        new identity. In training mode nothing is kept across calls (every batch draws
+        poses of its own), but a pose given to several pairs of a batch
+        (``TrainConfig.pairs_per_pose``) is de-posed once for all of them.
         """
         faces_np = faces.detach().cpu().numpy() if torch.is_tensor(faces) else np.asarray(faces)
         reference = self.reference_for(faces_np, pose.shape[1])
@@ -355,9 +366,15 @@ class BaseResidual(Generator):
         ref = torch.as_tensor(np.asarray(reference, dtype=np.float64))[None]  # (1, V, 3)
         ref = identity_frame(ref).to_canonical(ref).numpy()
         transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
-        if self.training:  # training draws a new pose for every pair: nothing to keep
-            return self._depose_poses(pose, ref, transfer, faces_np)  # (B, V, 3)
         signatures = [_pose_signature(p) for p in pose]
+        if self.training:  # each batch draws poses of its own: nothing to keep
+            first = []  # the first row with each row's pose
+            for b, signature in enumerate(signatures):
+                same = [a for a in sorted(set(first)) if _same_pose(signatures[a], signature)]
+                first.append(same[0] if same else b)
+            rows = sorted(set(first))
+            deposed = self._depose_poses(pose[rows], ref, transfer, faces_np)  # (U, V, 3)
+            return deposed[[rows.index(a) for a in first]]  # (B, V, 3)
         with self._deposed_lock:  # training draws its next batch in a second thread
             keys = [self._kept_pose(signature) for signature in signatures]
             missing = [b for b, key in enumerate(keys) if key is None]
@@ -395,13 +412,8 @@ class BaseResidual(Generator):
 
     def _kept_pose(self, signature: np.ndarray) -> int | None:
         """The key of the kept de-posed pose with this :func:`_pose_signature`, or None."""
-        head = signature[:SIGNATURE_VERTICES]
         for key, (kept, _) in self._deposed.items():
-            if kept.shape != signature.shape:
-                continue
-            if np.abs(kept[:SIGNATURE_VERTICES] - head).max() > SAME_POSE_M:
-                continue  # most kept poses are told apart by their first vertices
-            if np.abs(kept - signature).max() <= SAME_POSE_M:
+            if _same_pose(kept, signature):
                 return key
         return None
 
@@ -486,8 +498,9 @@ class BaseResidual(Generator):
         smooth body. Diffusing it over :data:`SMOOTHING_LENGTH_M` along the surface
         (each step moves every vertex's correction halfway to its 1-ring's mean) keeps
         the base's own detail and the correction's global shift: a constant is kept
-        exactly. The number of steps follows from the base's mean edge length, so the
-        length is the same on any topology. Differentiable in ``out``.
+        exactly. The number of steps follows from each base's own mean edge length, so
+        the length is the same on any topology and a mesh gets the same answer alone as
+        in a batch. Differentiable in ``out``.
 
         Parameters
         ----------
@@ -502,11 +515,16 @@ class BaseResidual(Generator):
         base = inputs[..., c : c + 3]
         faces = torch.as_tensor(faces, dtype=torch.int64, device=out.device)
         transfer = self.transfer_for(faces, out.shape[1])
-        steps = _diffusion_steps(SMOOTHING_LENGTH_M, _mean_edge(base, transfer))
-        b, n, _ = out.shape
-        x = (out - base).transpose(0, 1).reshape(n, 3 * b)  # (V, 3B)
-        x = _Diffuse.apply(x, transfer.neighbour_mean, steps)
-        return base + x.reshape(n, b, 3).transpose(0, 1)
+        steps = [_diffusion_steps(SMOOTHING_LENGTH_M, _mean_edge(mesh, transfer)) for mesh in base]
+        n, gap = out.shape[1], out - base
+        smoothed = [None] * len(steps)
+        for count in sorted(set(steps)):  # the meshes of one count of steps together
+            items = [b for b, k in enumerate(steps) if k == count]
+            x = gap[items].transpose(0, 1).reshape(n, 3 * len(items))  # (V, 3B')
+            x = _Diffuse.apply(x, transfer.neighbour_mean, count)
+            for b, mesh in zip(items, x.reshape(n, len(items), 3).transpose(0, 1)):
+                smoothed[b] = mesh
+        return base + torch.stack(smoothed)
 
     # -- the network --------------------------------------------------------------------
     def style(self, identity: torch.Tensor) -> ResidualStyle:

@@ -19,6 +19,7 @@ before a vertex subset is cut, so training sees what inference sees.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -48,7 +49,7 @@ from sst_core.metrics import hausdorff_batch, rmse, rmse_canonical
 from sst_core.model import PRESETS, Discriminator
 from sst_core.plots import plot_curves
 from sst_core.residual import context_problem
-from sst_core.transfer import predict
+from sst_core.transfer import deform_world, predict, prepare_identity
 
 CM2 = 1e4  # m² -> cm²
 
@@ -113,6 +114,13 @@ class TrainConfig:
         (two thirds of a batch's drawing with a de-poser); the kept meshes take
         ``identities * identity_poses * V * 12`` bytes (170 MB for 36 identities, 32
         poses, 12,272 vertices).
+    pairs_per_pose : int
+        Give each pose drawn for a batch to this many of its triplets, each with a
+        target of its own (``batch`` must be a multiple of it;
+        :meth:`sst_core.corpus.Corpus.sample`). A ``learnt`` base de-poses each pose
+        once for its pairs (:meth:`BaseResidual.deposed_pose
+        <sst_core.residual.BaseResidual.deposed_pose>`), most of a step's cost, so 2
+        draws a batch in about half the time for half as many poses per batch.
     random_share : float
         Probability, per triplet, that the pose comes from a random clip
         (:mod:`sst_core.motions.random_poses`) rather than the keyframed library.
@@ -142,6 +150,16 @@ class TrainConfig:
         on the first stored ``val_posed_identity`` identities, split
         ``depose_posed_identity``; its ``copy_rmse_m`` is the rotation-transfer
         de-posing's own error).
+    depose_from : str
+        Which posed bodies the de-posing task (``task`` ``"depose"``) learns from
+        (:data:`DEPOSE_FROM`). ``"identity"``: training identities in frames of the
+        keyframed motions, the identities a model de-poses. ``"pose"``: the posing
+        bodies of the transfer's own triplets, in frames of keyframed or random clips
+        (``random_share``), de-posed fully first (``depose(ramp=False)``): what a
+        ``learnt`` base de-poses (:meth:`BaseResidual._depose_poses
+        <sst_core.residual.BaseResidual._depose_poses>`). Its validation adds the same
+        on the first stored ``val_unseen_motion`` and ``val_random_pose`` poses
+        (``depose_unseen_motion``, ``depose_random_pose``).
     init : str
         Checkpoint to start the generator from (its weights only; a 3-channel model
         starts a normals model with zero weights on the normal channels), or empty.
@@ -179,12 +197,14 @@ class TrainConfig:
     depose: bool = False
     deposer: str = ""
     identity_poses: int = 0
+    pairs_per_pose: int = 1
     random_share: float = 0.5
     normals: bool = True
     base_rotations: str = "identity"
     context: tuple = ()
     loss: str = "paper"
     task: str = "transfer"
+    depose_from: str = "identity"
     init: str = ""
     seed: int = 0
     val_every: int = 500
@@ -218,7 +238,7 @@ class TrainConfig:
             "steps": 1, "batch": 1, "max_vertices": 1, "dist_vertices": 1,
             "val_every": 1, "val_triplets": 1, "ckpt_every": 1, "log_every": 1,
             "warmup": 0, "keep_every": 0, "stop_at": 0, "threads": 0, "minutes": 0,
-            "identity_poses": 0,
+            "identity_poses": 0, "pairs_per_pose": 1,
         }  # fmt: skip
         for name, low in at_least.items():
             value = getattr(self, name)
@@ -227,6 +247,11 @@ class TrainConfig:
         for name in ("lr", "d_lr"):
             if not getattr(self, name) > 0:
                 raise InputError(cli_flag(name), f"must be positive, got {getattr(self, name)}")
+        if self.batch % self.pairs_per_pose:
+            raise InputError(
+                cli_flag("pairs_per_pose"),
+                f"--batch {self.batch} is not a multiple of {self.pairs_per_pose}",
+            )
         if not 0 <= self.lr_min <= self.lr:
             raise InputError(cli_flag("lr_min"), f"must lie in [0, --lr], got {self.lr_min}")
         for name in ("identity_posed", "random_share"):
@@ -234,6 +259,8 @@ class TrainConfig:
                 raise InputError(cli_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
         if problem := context_problem(self.context):
             raise InputError(cli_flag("context"), problem)
+        if self.depose_from != "identity" and self.task != "depose":
+            raise InputError(cli_flag("depose_from"), "serves --task depose only")
         if self.base_rotations == "learnt" and not (self.deposer and self.depose):
             raise InputError(
                 cli_flag("base_rotations"),
@@ -387,6 +414,7 @@ def make_batch(
 
 LOSS_KINDS = ("paper", "npt")
 TASKS = ("transfer", "depose")
+DEPOSE_FROM = ("identity", "pose")  # TrainConfig.depose_from
 
 
 NPT_EDGE_WEIGHT = 0.0005  # NPT's published weight of its edge-ratio term
@@ -435,6 +463,10 @@ class Trainer:
             raise KeyError(f"unknown loss {config.loss!r}; valid: {', '.join(LOSS_KINDS)}")
         if config.task not in TASKS:
             raise KeyError(f"unknown task {config.task!r}; valid: {', '.join(TASKS)}")
+        if config.depose_from not in DEPOSE_FROM:
+            raise KeyError(
+                f"unknown depose_from {config.depose_from!r}; valid: {', '.join(DEPOSE_FROM)}"
+            )
         if config.threads:
             torch.set_num_threads(config.threads)
         self._owns_group = self.world > 1 and not torch.distributed.is_initialized()
@@ -545,14 +577,20 @@ class Trainer:
     def _draw(self, generator: torch.Generator) -> Batch:
         """Sample training triplets and cut their batch."""
         cfg = self.config
-        if cfg.task == "depose":  # every identity posed: its neutral mesh is the answer
+        if cfg.task == "depose" and cfg.depose_from == "pose":  # the posing bodies
+            triplets = self.deposing(self.posing_bodies(
+                self.corpus.sample("train", cfg.batch, self.rng, 0.0, cfg.random_share)
+            ))  # fmt: skip
+        elif cfg.task == "depose":  # every identity posed: its neutral mesh is the answer
             triplets = self.deposing(self.corpus.sample("train", cfg.batch, self.rng, 1.0))
         else:
             triplets = self.corpus.sample(
                 "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share,
-                cfg.identity_poses,
+                cfg.identity_poses, cfg.pairs_per_pose,
             )  # fmt: skip
         depose = self.depose
+        if depose is not None and cfg.task == "depose" and cfg.depose_from == "pose":
+            depose = functools.partial(depose, ramp=False)  # as a learnt base de-poses
         if depose is not None and cfg.identity_poses and cfg.task == "transfer":
             triplets, depose = self.kept_deposed(triplets), None  # all de-posed now
         return make_batch(
@@ -584,6 +622,17 @@ class Trainer:
             identity[row] = self._kept_deposed[key]
         return dataclasses.replace(triplets, identity=identity)
 
+    @staticmethod
+    def posing_bodies(triplets: Triplets) -> Triplets:
+        """``triplets`` with each posing body (in its frame) given as the posed identity."""
+        return dataclasses.replace(
+            triplets,
+            identity=triplets.pose,
+            target=triplets.source,
+            identity_motion=triplets.motion,
+            identity_frame=triplets.frame,
+        )
+
     def deposing(self, triplets: Triplets) -> Triplets:
         """Triplets of the de-posing task (``TrainConfig.task``) from posed identities."""
         pose = self._neutral_reference.to(triplets.pose.dtype)
@@ -600,16 +649,13 @@ class Trainer:
         self.generator.eval()
         report = {}
         if self.config.task == "depose":
-            t = self.deposing(
-                self.corpus.eval_triplets("val_posed_identity", self.config.val_triplets)
-            )
-            preds, _ = predict(self.generator, t, 4, self.device, self.corpus.faces)
-            ring = self.generator.depose(t.identity, self.corpus.faces)
-            report["depose_posed_identity"] = {
-                "rmse_m": float(rmse_canonical(preds, t.gt).mean()),
-                "hausdorff_m": float(hausdorff_batch(preds, t.gt).mean()),
-                "copy_rmse_m": float(rmse_canonical(ring, t.gt).mean()),
-            }
+            count = self.config.val_triplets
+            t = self.deposing(self.corpus.eval_triplets("val_posed_identity", count))
+            report["depose_posed_identity"] = self._depose_report(t, ramp=True)
+            if self.config.depose_from == "pose":
+                for split in ("val_unseen_motion", "val_random_pose"):
+                    t = self.deposing(self.posing_bodies(self.corpus.eval_triplets(split, count)))
+                    report["depose_" + split[4:]] = self._depose_report(t, ramp=False)
             self.generator.train()
             return report
         for split in SPLITS:
@@ -623,6 +669,28 @@ class Trainer:
             }
         self.generator.train()
         return report
+
+    def _depose_report(self, t: Triplets, ramp: bool) -> dict:
+        """The de-posing of ``t``'s identities against their neutral meshes, as inference does.
+
+        ``ramp``: as an identity is de-posed (:meth:`BaseResidual.depose
+        <sst_core.residual.BaseResidual.depose>`); otherwise fully, as a ``learnt`` base
+        de-poses a pose. ``copy_rmse_m`` is the rotation transfer's own error.
+        """
+        faces = torch.as_tensor(self.corpus.faces, device=self.device)
+        ring = self.generator.depose(t.identity, self.corpus.faces, ramp=ramp)
+        preds = []
+        for i in range(0, len(ring), 4):
+            rows = ring[i : i + 4].to(self.device)
+            prepared = prepare_identity(self.generator, rows, faces, neutral=True)
+            pose = t.pose[i : i + 4].to(self.device)
+            preds.append(deform_world(self.generator, pose, prepared).float().cpu())
+        preds = torch.cat(preds)
+        return {
+            "rmse_m": float(rmse_canonical(preds, t.gt).mean()),
+            "hausdorff_m": float(hausdorff_batch(preds, t.gt).mean()),
+            "copy_rmse_m": float(rmse_canonical(ring, t.gt).mean()),
+        }
 
     # -- checkpoints ----------------------------------------------------------------------
     def _draw_state(self) -> dict:

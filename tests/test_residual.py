@@ -131,6 +131,18 @@ def test_residual_output_follows_moved_and_turned_inputs(tiny_corpus, base_rotat
     torch.testing.assert_close(moved, out @ turn.transpose(1, 2) + shift, atol=2e-4, rtol=0)
 
 
+def test_residual_output_of_a_mesh_is_the_same_alone_as_in_a_batch(tiny_corpus):
+    # the smoothing counts its steps from each mesh's own edges, not the batch's: two
+    # bodies of different builds in one batch each get the answer they get alone
+    corpus = Corpus(tiny_corpus)
+    t = corpus.sample("train", 4, np.random.default_rng(3), 0.5, 0.5)
+    model = _model(trained=True)
+    with torch.no_grad():
+        both = run_model(model, t.pose[[0, 2]], t.identity[[0, 2]], corpus.faces)
+        alone = run_model(model, t.pose[[2]], t.identity[[2]], corpus.faces)
+    torch.testing.assert_close(both[1:], alone, atol=2e-5, rtol=0)
+
+
 def test_make_batch_appends_the_base_of_whole_meshes(tiny_corpus):
     corpus, t = _triplets(tiny_corpus, 2)
     model, faces = _model(), torch.as_tensor(corpus.faces)
@@ -284,6 +296,41 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     for bad in (dict(depose=False), dict(task="depose")):
         with pytest.raises(ValueError, match="serves --depose in the transfer task"):
             Trainer(_config(tiny_corpus, tmp_path / "bad", deposer=deposer, **bad))
+
+
+def test_deposing_task_learns_from_the_posing_bodies(tiny_corpus, tmp_path):
+    # --depose-from pose: the posing bodies, de-posed fully, as a learnt base de-poses
+    trainer = Trainer(
+        _config(tiny_corpus, tmp_path / "run", task="depose", depose_from="pose", depose=True,
+                val_every=2)
+    )
+    corpus = trainer.corpus
+    t = corpus.sample("train", 3, np.random.default_rng(0), 0.0, 1.0)
+    bodies = trainer.deposing(trainer.posing_bodies(t))
+    torch.testing.assert_close(bodies.gt, corpus.neutral(t.source))
+    np.testing.assert_array_equal(bodies.identity_motion, t.motion)
+    torch.testing.assert_close(bodies.identity, t.pose)
+    assert (bodies.pose == bodies.pose[:1]).all()  # the reference body, every row
+    # the batch's bodies go through the model's own de-posing without the ramp
+    calls, depose = [], trainer.depose
+
+    def recorded(mesh, faces, **options):
+        calls.append(options)
+        return depose(mesh, faces, **options)
+
+    trainer.depose = recorded
+    batch = trainer._draw(torch.Generator().manual_seed(0))
+    assert calls == [{"ramp": False}] and batch.pose.shape[-1] == 21
+    trainer.depose = depose
+    trainer.fit(progress=False)
+    trainer.close()
+    records = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    val = [r["val"] for r in records if "val" in r][-1]
+    assert set(val) == {"depose_posed_identity", "depose_unseen_motion", "depose_random_pose"}
+    for split in val.values():
+        assert 0 < split["rmse_m"] < 0.5 and 0 < split["copy_rmse_m"] < 0.5
+    with pytest.raises(InputError, match="--depose-from"):  # the transfer task has no use for it
+        _config(tiny_corpus, tmp_path / "bad", depose_from="pose").check()
 
 
 def test_rotation_transfer_iterations_refit_and_refuse_zero(tiny_corpus):
@@ -519,6 +566,38 @@ def test_base_reading_learnt_rotations_reads_the_pose_deposed_by_the_deposer(tin
         out = run_model(learnt, t.pose, t.identity, corpus.faces)
         plain = run_model(_model(base_rotations="pose"), t.pose, t.identity, corpus.faces)
     assert float((out - plain).norm(dim=-1).mean()) > 1e-3
+
+
+def test_pairs_sharing_a_pose_have_it_deposed_once(tiny_corpus):
+    corpus = Corpus(tiny_corpus)
+    t = corpus.sample("train", 4, np.random.default_rng(3), 0.5, 0.5, pairs_per_pose=2)
+    np.testing.assert_array_equal(t.source[::2], t.source[1::2])  # two pairs per pose
+    np.testing.assert_array_equal(t.motion[::2], t.motion[1::2])
+    np.testing.assert_array_equal(t.frame[::2], t.frame[1::2])
+    assert (t.source != t.target).all()
+    with pytest.raises(ValueError, match="not a multiple"):
+        corpus.sample("train", 3, np.random.default_rng(3), pairs_per_pose=2)
+    # in training, each pair reads the pose in its own identity's frame: the pose is
+    # de-posed once for both, the same as alone
+    learnt = _model(base_rotations="learnt").train()
+    learnt.attach_deposer(_deposer())
+    pose = t.pose.double().numpy()[[0, 1, 2]]  # rows 0 and 1: one pose
+    turn = rotation_z(torch.tensor([1.1])).double().numpy()[0]
+    pose[1] = pose[1] @ turn.T + np.array([0.3, -0.2, 0.1])
+    seen, depose = [], learnt.depose
+
+    def counted(mesh, faces, **options):
+        seen.append(len(mesh))
+        return depose(mesh, faces, **options)
+
+    learnt.depose = counted
+    got = learnt.deposed_pose(pose, corpus.faces)
+    assert seen == [2]  # two distinct poses among three rows
+    np.testing.assert_allclose(got[1], got[0], atol=1e-6)
+    alone = learnt.deposed_pose(pose[2:], corpus.faces)
+    np.testing.assert_allclose(got[2], alone[0], atol=1e-5)
+    with pytest.raises(InputError, match="--pairs-per-pose"):
+        _config(tiny_corpus, "unused", batch=3, pairs_per_pose=2).check()
 
 
 def test_deposed_poses_are_kept_for_the_same_pose_moved_or_turned(tiny_corpus):

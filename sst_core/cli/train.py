@@ -21,7 +21,7 @@ from sst_core.cli.common import run
 from sst_core.corpus import Corpus
 from sst_core.model import PRESETS
 from sst_core.residual import BASE_ROTATIONS
-from sst_core.train import LOSS_KINDS, TASKS, TrainConfig, cli_flag, train
+from sst_core.train import DEPOSE_FROM, LOSS_KINDS, TASKS, TrainConfig, cli_flag, train
 
 
 def field_help(cls) -> dict:
@@ -63,6 +63,7 @@ def parser() -> argparse.ArgumentParser:
             "loss": {"choices": list(LOSS_KINDS)},
             "base_rotations": {"choices": list(BASE_ROTATIONS)},
             "task": {"choices": list(TASKS)},
+            "depose_from": {"choices": list(DEPOSE_FROM)},
         }
         kwargs = dict(kwargs.get(field.name, {}), help=helps.get(field.name, " ") or " ")
         flag = cli_flag(field.name)
