@@ -300,10 +300,8 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
 
 def test_deposing_task_learns_from_the_posing_bodies(tiny_corpus, tmp_path):
     # --depose-from pose: the posing bodies, de-posed fully, as a learnt base de-poses
-    trainer = Trainer(
-        _config(tiny_corpus, tmp_path / "run", task="depose", depose_from="pose", depose=True,
-                val_every=2)
-    )
+    config = _config(tiny_corpus, tmp_path / "run", task="depose", depose_from="pose")
+    trainer = Trainer(dataclasses.replace(config, depose=True, val_every=2))
     corpus = trainer.corpus
     t = corpus.sample("train", 3, np.random.default_rng(0), 0.0, 1.0)
     bodies = trainer.deposing(trainer.posing_bodies(t))
@@ -324,8 +322,8 @@ def test_deposing_task_learns_from_the_posing_bodies(tiny_corpus, tmp_path):
     trainer.depose = depose
     trainer.fit(progress=False)
     trainer.close()
-    records = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
-    val = [r["val"] for r in records if "val" in r][-1]
+    lines = (tmp_path / "run" / "log.jsonl").read_text().splitlines()
+    val = [r["val"] for r in map(json.loads, lines) if "val" in r][-1]
     assert set(val) == {"depose_posed_identity", "depose_unseen_motion", "depose_random_pose"}
     for split in val.values():
         assert 0 < split["rmse_m"] < 0.5 and 0 < split["copy_rmse_m"] < 0.5
