@@ -370,9 +370,9 @@ class BaseResidual(Generator):
         if self.training:  # each batch draws poses of its own: nothing to keep
             first = []  # the first row with each row's pose
             for b, signature in enumerate(signatures):
-                same = [a for a in sorted(set(first)) if _same_pose(signatures[a], signature)]
-                first.append(same[0] if same else b)
-            rows = sorted(set(first))
+                rows = dict.fromkeys(first)  # the rows seen so far with a pose of their own
+                first.append(next((a for a in rows if _same_pose(signatures[a], signature)), b))
+            rows = list(dict.fromkeys(first))
             deposed = self._depose_poses(pose[rows], ref, transfer, faces_np)  # (U, V, 3)
             return deposed[[rows.index(a) for a in first]]  # (B, V, 3)
         with self._deposed_lock:  # training draws its next batch in a second thread

@@ -119,8 +119,9 @@ class TrainConfig:
         target of its own (``batch`` must be a multiple of it;
         :meth:`sst_core.corpus.Corpus.sample`). A ``learnt`` base de-poses each pose
         once for its pairs (:meth:`BaseResidual.deposed_pose
-        <sst_core.residual.BaseResidual.deposed_pose>`), most of a step's cost, so 2
-        draws a batch in about half the time for half as many poses per batch.
+        <sst_core.residual.BaseResidual.deposed_pose>`), most of a step's cost: with 2,
+        a step of the seventh fine-tune took 5.2 s against 8.5 (half as many poses per
+        batch; ``docs/training/README.md``).
     random_share : float
         Probability, per triplet, that the pose comes from a random clip
         (:mod:`sst_core.motions.random_poses`) rather than the keyframed library.
