@@ -49,7 +49,7 @@ from sst_core.metrics import hausdorff_batch, rmse, rmse_canonical
 from sst_core.model import PRESETS, Discriminator
 from sst_core.plots import plot_curves
 from sst_core.residual import context_problem
-from sst_core.transfer import deform_world, predict, prepare_identity
+from sst_core.transfer import predict
 
 CM2 = 1e4  # m² -> cm²
 
@@ -678,15 +678,10 @@ class Trainer:
         <sst_core.residual.BaseResidual.depose>`); otherwise fully, as a ``learnt`` base
         de-poses a pose. ``copy_rmse_m`` is the rotation transfer's own error.
         """
-        faces = torch.as_tensor(self.corpus.faces, device=self.device)
-        ring = self.generator.depose(t.identity, self.corpus.faces, ramp=ramp)
-        preds = []
-        for i in range(0, len(ring), 4):
-            rows = ring[i : i + 4].to(self.device)
-            prepared = prepare_identity(self.generator, rows, faces, neutral=True)
-            pose = t.pose[i : i + 4].to(self.device)
-            preds.append(deform_world(self.generator, pose, prepared).float().cpu())
-        preds = torch.cat(preds)
+        faces = self.corpus.faces
+        ring = self.generator.depose(t.identity, faces, ramp=ramp)
+        deposed = dataclasses.replace(t, identity=ring)  # de-posed already: read as neutral
+        preds, _ = predict(self.generator, deposed, 4, self.device, faces, neutral=True)
         return {
             "rmse_m": float(rmse_canonical(preds, t.gt).mean()),
             "hausdorff_m": float(hausdorff_batch(preds, t.gt).mean()),

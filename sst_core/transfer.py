@@ -125,18 +125,24 @@ def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch
     return frame.to_world(out.to(pose.dtype))
 
 
-def run_model(model, pose: torch.Tensor, identity: torch.Tensor, faces=None) -> torch.Tensor:
-    """One output per (pose, identity) pair, world coordinates in and out, ``(B, V, 3)``."""
-    return deform_world(model, pose, prepare_identity(model, identity, faces))
+def run_model(
+    model, pose: torch.Tensor, identity: torch.Tensor, faces=None, neutral: bool = False
+) -> torch.Tensor:
+    """One output per (pose, identity) pair, world coordinates in and out, ``(B, V, 3)``.
+
+    ``neutral``: the identities are known to be in the neutral pose
+    (:func:`prepare_identity`).
+    """
+    return deform_world(model, pose, prepare_identity(model, identity, faces, neutral))
 
 
 @torch.no_grad()
-def predict(model, triplets, batch_size: int, device, faces=None) -> tuple:
+def predict(model, triplets, batch_size: int, device, faces=None, neutral: bool = False) -> tuple:
     """Run a model on triplets (:class:`sst_core.corpus.Triplets`) in batches.
 
-    ``model`` is a network (run through :func:`run_model`) or any other method given as
-    a callable ``method(pose (B, V, 3), identity (B, V, 3)) -> (B, V, 3)`` on world
-    coordinates, such as :class:`sst_core.arap.ArapMethod`.
+    ``model`` is a network (run through :func:`run_model`, ``neutral`` passed on) or any
+    other method given as a callable ``method(pose (B, V, 3), identity (B, V, 3)) ->
+    (B, V, 3)`` on world coordinates, such as :class:`sst_core.arap.ArapMethod`.
 
     Returns
     -------
@@ -149,7 +155,7 @@ def predict(model, triplets, batch_size: int, device, faces=None) -> tuple:
         identity = triplets.identity[i : i + batch_size].to(device)
         start = time.perf_counter()
         if isinstance(model, torch.nn.Module):
-            out = run_model(model, pose, identity, faces)
+            out = run_model(model, pose, identity, faces, neutral)
         else:
             out = torch.as_tensor(model(pose, identity))
         if out.device.type == "cuda":
