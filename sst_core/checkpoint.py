@@ -115,6 +115,8 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
         model.reference = (ref["faces"], ref["vertices"].float().numpy())
     if "deposer" in data:  # a network that de-poses posed identities (BaseResidual.depose)
         model.attach_deposer(build_deposer(data["deposer"], model.reference, device))
+    # the mirror images run too, their answers averaged (sst_core.transfer.prepare_identity)
+    model.mirror_average = bool(data.get("mirror_average", False))
     model.checkpoint = CheckpointInfo(
         path=path,
         sha256=hashlib.sha256(path.read_bytes()).hexdigest(),
@@ -131,7 +133,12 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
 
 
 def export_checkpoint(
-    source, target, half: bool = False, average=(), deposer: str | Path = ""
+    source,
+    target,
+    half: bool = False,
+    average=(),
+    deposer: str | Path = "",
+    mirror_average: bool = False,
 ) -> Path:
     """Strip a training checkpoint to what inference needs (optionally fp16 weights).
 
@@ -146,6 +153,10 @@ def export_checkpoint(
     through as its learning rate decays smooths out the step-to-step noise of the last
     updates (the model has no running statistics to recompute: its norms are instance
     norms).
+
+    ``mirror_average`` records that the loaded model should also run the mirror images
+    of its inputs and average the two answers (:mod:`sst_core.symmetry`). A source that
+    embeds a de-poser already (an exported model) keeps it unless ``deposer`` is given.
     """
     data = read_checkpoint(source)
     keep = (
@@ -182,6 +193,10 @@ def export_checkpoint(
         out["deposer"] = dict(
             inner, generator={k: v.to(dtype) for k, v in inner["generator"].items()}
         )
+    elif "deposer" in data:
+        out["deposer"] = data["deposer"]
+    if mirror_average:
+        out["mirror_average"] = True
     return save_checkpoint(target, out)
 
 

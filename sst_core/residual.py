@@ -249,6 +249,9 @@ class BaseResidual(Generator):
         # a BaseResidual trained to de-pose (sst-train --task depose), set by
         # attach_deposer; None: depose uses the rotation transfer alone
         self.deposer: BaseResidual | None = None
+        # run the mirror images too and average (sst_core.transfer.prepare_identity);
+        # set from the checkpoint by sst_core.checkpoint.load_checkpoint
+        self.mirror_average = False
 
     def attach_deposer(self, deposer: "BaseResidual | None") -> None:
         """Use ``deposer`` in :meth:`depose` (None: the rotation transfer alone).

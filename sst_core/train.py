@@ -49,6 +49,7 @@ from sst_core.metrics import hausdorff_batch, rmse, rmse_canonical
 from sst_core.model import PRESETS, Discriminator
 from sst_core.plots import plot_curves
 from sst_core.residual import context_problem
+from sst_core.symmetry import mirror, topology_mirror_map
 from sst_core.transfer import predict
 
 CM2 = 1e4  # m² -> cm²
@@ -125,6 +126,11 @@ class TrainConfig:
     random_share : float
         Probability, per triplet, that the pose comes from a random clip
         (:mod:`sst_core.motions.random_poses`) rather than the keyframed library.
+    mirror : float
+        Probability, per triplet, that the whole triplet (pose, identity as the network
+        reads it, ground truth) is replaced by its mirror image
+        (:mod:`sst_core.symmetry`): the mirrored identity's build in the mirrored pose.
+        Needs a symmetric topology (anny's are); 0 draws as before.
     normals : bool
         Feed vertex normals to the network (:attr:`sst_core.model.ModelConfig.normals`).
     base_rotations : str
@@ -200,6 +206,7 @@ class TrainConfig:
     identity_poses: int = 0
     pairs_per_pose: int = 1
     random_share: float = 0.5
+    mirror: float = 0.0
     normals: bool = True
     base_rotations: str = "identity"
     context: tuple = ()
@@ -255,7 +262,7 @@ class TrainConfig:
             )
         if not 0 <= self.lr_min <= self.lr:
             raise InputError(cli_flag("lr_min"), f"must lie in [0, --lr], got {self.lr_min}")
-        for name in ("identity_posed", "random_share"):
+        for name in ("identity_posed", "random_share", "mirror"):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(cli_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
         if problem := context_problem(self.context):
@@ -527,6 +534,11 @@ class Trainer:
         self.base = self.generator.with_base if reads_base else None
         self.depose = self.generator.depose if reads_base and config.depose else None
         self._kept_deposed = {}  # (body, motion, frame) -> de-posed mesh: see kept_deposed
+        self._twin = None  # the topology's twin map, for TrainConfig.mirror: see mirrored
+        if config.mirror:
+            self._twin = topology_mirror_map(self.corpus.faces, self.corpus.n_vertices)
+            if self._twin is None:
+                raise ValueError("--mirror needs a symmetric topology: one of anny's")
         self.batch_rng = torch.Generator().manual_seed(config.seed * 1000 + 500 + self.rank)
         self._prefetch = ThreadPoolExecutor(1) if self.base is not None else None
         self._next = None
@@ -594,10 +606,33 @@ class Trainer:
             depose = functools.partial(depose, ramp=False)  # as a learnt base de-poses
         if depose is not None and cfg.identity_poses and cfg.task == "transfer":
             triplets, depose = self.kept_deposed(triplets), None  # all de-posed now
+        if cfg.mirror:
+            triplets = self.mirrored(triplets)
         return make_batch(
             triplets, self.edges, cfg.max_vertices, generator, self.device, self.faces,
             whole_pose=self.generator.pools_pose, base=self.base, depose=depose,
         )  # fmt: skip
+
+    def mirrored(self, triplets: Triplets) -> Triplets:
+        """``triplets``, a share ``TrainConfig.mirror`` of them mirrored (:mod:`sst_core.symmetry`).
+
+        The pose, the identity (de-posed already where :meth:`kept_deposed` ran; else
+        it is de-posed after, as mirrored) and the ground truth are mirrored together,
+        so each mirrored triplet is again an exact one. The triplets that share a pose
+        (``TrainConfig.pairs_per_pose``) are mirrored together: their pose is still
+        de-posed once.
+        """
+        pairs = self.config.pairs_per_pose
+        chosen = self.rng.random(len(triplets.target) // pairs) < self.config.mirror
+        rows = np.flatnonzero(np.repeat(chosen, pairs))
+        if not len(rows):
+            return triplets
+        meshes = {}
+        for key in ("pose", "identity", "gt"):
+            mesh = getattr(triplets, key).clone()
+            mesh[rows] = mirror(mesh[rows], self._twin)
+            meshes[key] = mesh
+        return dataclasses.replace(triplets, **meshes)
 
     def kept_deposed(self, triplets: Triplets) -> Triplets:
         """``triplets`` with their posed identities de-posed, each computed once per run.

@@ -13,6 +13,12 @@ anny's coarser topologies.
 
 The identity's AdaIN modulations are computed once per sequence; frames stream through
 the network in batches, so memory is bounded by the batch, not the sequence length.
+
+A model whose ``mirror_average`` is set (the shipped one: its checkpoint says so) also
+runs the mirror images of the identity and of each frame (:mod:`sst_core.symmetry`) and
+averages the two answers, on anny's symmetric topologies; that takes twice the time.
+``prepare_identity(..., mirror=False)`` runs the plain pass alone (the explorer's live
+preview does).
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ from sst_core.frames import Frame, canonical_inputs, identity_frame, pose_frame
 from sst_core.inference import fast_deform
 from sst_core.model import Generator
 from sst_core.residual import BaseResidual
+from sst_core.symmetry import mirror as mirror_image
+from sst_core.symmetry import topology_mirror_map
 
 PRETRAINED = "sst_pretrained.pt"
 
@@ -72,12 +80,19 @@ class PreparedIdentity:
         The generator's modulations (``model.style``).
     faces : torch.Tensor or None
         Faces, when the model reads normals.
+    mirrored : PreparedIdentity or None
+        The identity's mirror image, prepared, where each frame is also run mirrored
+        (:mod:`sst_core.symmetry`); None: the plain pass alone.
+    twin : np.ndarray or None
+        The topology's twin map, with ``mirrored``.
     """
 
     frame: Frame
     canonical: torch.Tensor  # (B, V, 3)
     style: list
     faces: torch.Tensor | None
+    mirrored: "PreparedIdentity | None" = None
+    twin: np.ndarray | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -86,21 +101,38 @@ class PreparedIdentity:
 
 
 def prepare_identity(
-    model, identity: torch.Tensor, faces=None, neutral: bool = False
+    model, identity: torch.Tensor, faces=None, neutral: bool = False, mirror: bool | None = None
 ) -> PreparedIdentity:
     """Canonical frame and modulations of identities ``(B, V, 3)`` (world coordinates).
 
     A model that reads a base de-poses an identity given in a pose of its own
     (:meth:`sst_core.residual.BaseResidual.depose`); ``neutral`` says the identity is
     known to be in the neutral pose already (anny's bodies as the explorer builds them),
-    which saves that step's rotation transfer.
+    which saves that step's rotation transfer. ``mirror``: also prepare the identity's
+    mirror image, so that :func:`deform_world` averages the plain and the mirrored
+    answers (None: the model's ``mirror_average``); ignored on a topology with no
+    twin map (:func:`sst_core.symmetry.topology_mirror_map`) or without faces.
     """
     faces_t = _faces_for(model, faces, identity.device)
+    given = identity
     if getattr(model, "reads_base", False) and not neutral:
         identity = model.depose(identity, faces_t)
     frame = identity_frame(identity)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)
-    return PreparedIdentity(frame, inputs[..., :3], model.style(inputs), faces_t)
+    prepared = PreparedIdentity(frame, inputs[..., :3], model.style(inputs), faces_t)
+    if getattr(model, "mirror_average", False) if mirror is None else mirror:
+        twin, n = None, given.shape[1]
+        if faces_t is not None:
+            faces_np = faces_t.cpu().numpy()
+            reference = (
+                model.reference_for(faces_np, n) if hasattr(model, "reference_for") else None
+            )
+            twin = topology_mirror_map(faces_np, n, reference)
+        if twin is not None:
+            image = mirror_image(given, twin)
+            prepared.mirrored = prepare_identity(model, image, faces, neutral, mirror=False)
+            prepared.twin = twin
+    return prepared
 
 
 def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch.Tensor:
@@ -122,18 +154,28 @@ def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch
         out = model.deform(inputs, prepared.style)
     if getattr(model, "reads_base", False):
         out = model.smooth_correction(out, inputs, prepared.faces)
-    return frame.to_world(out.to(pose.dtype))
+    out = frame.to_world(out.to(pose.dtype))
+    if prepared.mirrored is None:
+        return out
+    # the mirror image's answer, mirrored back: the same body, an error partly its own
+    other = deform_world(model, mirror_image(pose, prepared.twin), prepared.mirrored)
+    return 0.5 * (out + mirror_image(other, prepared.twin))
 
 
 def run_model(
-    model, pose: torch.Tensor, identity: torch.Tensor, faces=None, neutral: bool = False
+    model,
+    pose: torch.Tensor,
+    identity: torch.Tensor,
+    faces=None,
+    neutral: bool = False,
+    mirror: bool | None = None,
 ) -> torch.Tensor:
     """One output per (pose, identity) pair, world coordinates in and out, ``(B, V, 3)``.
 
-    ``neutral``: the identities are known to be in the neutral pose
-    (:func:`prepare_identity`).
+    ``neutral``: the identities are known to be in the neutral pose; ``mirror``: average
+    with the mirror images' answers (None: the model's own setting; :func:`prepare_identity`).
     """
-    return deform_world(model, pose, prepare_identity(model, identity, faces, neutral))
+    return deform_world(model, pose, prepare_identity(model, identity, faces, neutral, mirror))
 
 
 @torch.no_grad()

@@ -241,9 +241,10 @@ class ExploreSession:
         gt = self.posed(rest, rot, trans, "ground truth")
         names = tuple(f"{spec.motion}_{t:04d}" for t in range(poses.n_frames))
         inputs = Inputs(identity, self.faces, poses, gt, names)
-        # built in the neutral pose here, so the model need not de-pose it
-        output = model_frames(self.model, identity, self.faces, poses,
-                              batch_size=self.batch_size, name=DEFAULT_NAME, neutral=True)
+        # built in the neutral pose here, so the model need not de-pose it; the plain
+        # pass alone, not the mirror average (half the time: the live preview's budget)
+        output = model_frames(self.model, identity, self.faces, poses, batch_size=self.batch_size,
+                              name=DEFAULT_NAME, neutral=True, mirror=False)
         track = MethodTrack.of(DEFAULT_NAME, _source_of(self.model), output, gt, self.faces)
         return ViewerData(inputs, (track,), pose_normals=pose_normals)
 

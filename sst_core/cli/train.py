@@ -91,6 +91,11 @@ def parser() -> argparse.ArgumentParser:
         default=(),
         help="with --export: average the generator's weights with these checkpoints'",
     )
+    p.add_argument(
+        "--mirror-average",
+        action="store_true",
+        help="with --export: the model also runs its inputs' mirror images and averages",
+    )
     return p
 
 
@@ -119,7 +124,10 @@ def _main(argv) -> int:
     if args.export:
         source = Path(args.out) / "last.pt"
         deposer = args.deposer or run_deposer(source)
-        path = export_checkpoint(source, args.export, average=args.average, deposer=deposer)
+        path = export_checkpoint(
+            source, args.export, average=args.average, deposer=deposer,
+            mirror_average=args.mirror_average,
+        )  # fmt: skip
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
         return 0
     config = config_from_args(args)

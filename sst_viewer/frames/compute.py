@@ -59,13 +59,16 @@ def model_frames(
     cache: FrameCache | None = None,
     name: str = "",
     neutral: bool = False,
+    mirror: bool | None = None,
 ) -> LazyFrames:
     """A model's output per input frame, from the disk cache where it was computed before.
 
     The identity's modulations are computed once, on the first frame asked for; frames
     then go through :func:`sst_core.transfer.deform_world` ``batch_size`` at a time, and
     each finished frame is written to ``cache`` at once. ``neutral``: the identity is
-    known to be in the neutral pose (:func:`sst_core.transfer.prepare_identity`).
+    known to be in the neutral pose; ``mirror``: average with the mirror images' answers
+    (None: as the model's checkpoint says; :func:`sst_core.transfer.prepare_identity`).
+    A ``cache`` must be one of the same ``mirror`` (its fingerprint says so).
     """
     from sst_core.transfer import deform_world, prepare_identity
 
@@ -85,7 +88,7 @@ def model_frames(
         if todo and not prepared:
             model.eval()
             ident = torch.from_numpy(np.ascontiguousarray(identity, dtype=np.float32))[None]
-            prepared.append(prepare_identity(model, ident, faces, neutral=neutral))
+            prepared.append(prepare_identity(model, ident, faces, neutral=neutral, mirror=mirror))
         for start in range(0, len(todo), batch_size):
             chunk = todo[start : start + batch_size]
             batch = torch.from_numpy(np.ascontiguousarray(pose[chunk]))  # (b, V, 3)
