@@ -225,6 +225,7 @@ def evaluate(
     progress: bool = True,
     arap: bool = False,
     budget: dict | None = None,
+    mirror: bool = False,
 ) -> Report:
     """Evaluate methods on a corpus's stored evaluation triplets.
 
@@ -251,6 +252,9 @@ def evaluate(
     budget : dict, optional
         The training budget the checkpoints share (:class:`sst_core.schedule.Budget`),
         recorded in the report.
+    mirror : bool
+        Run every network on the mirror images too and average the two answers
+        (:mod:`sst_core.symmetry`; twice the time), whatever its checkpoint says.
 
     Returns
     -------
@@ -261,6 +265,10 @@ def evaluate(
     corpus = Corpus(corpus)
     device = torch.device(device)
     models = load_methods(corpus, checkpoints, copy_floor, device, arap)
+    if mirror:
+        for seeds in models.values():
+            for model in seeds:
+                model.mirror_average = isinstance(model, torch.nn.Module)
     if arap:
         from sst_core.arap import ArapMethod
 

@@ -35,6 +35,7 @@ def transfer_files(
     force: bool = False,
     y_up: bool = False,
     progress: bool = True,
+    mirror: bool = False,
 ) -> list:
     """Write one transferred mesh per input frame, under the same file name.
 
@@ -59,6 +60,10 @@ def transfer_files(
         Inputs are Y up; outputs are written Y up too.
     progress : bool
         Show a progress bar.
+    mirror : bool
+        Also run the mirror images of the identity and of each frame and average the
+        two answers (:mod:`sst_core.symmetry`; twice the time), whatever the
+        checkpoint says.
 
     Returns
     -------
@@ -66,6 +71,8 @@ def transfer_files(
         The files written.
     """
     model = load_checkpoint(checkpoint) if checkpoint is not None else load_pretrained()
+    if mirror:
+        model.mirror_average = True
     if device is not None:
         model = model.to(device)
     ident = read_mesh(identity, y_up=y_up)

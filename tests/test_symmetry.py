@@ -153,3 +153,51 @@ def test_training_mirrors_a_share_of_whole_triplets_pose_groups_together(tiny_co
 def test_training_mirror_share_is_checked():
     with pytest.raises(InputError, match="--mirror"):
         TrainConfig(mirror=1.5).check()
+
+
+def _residual_checkpoint(path):
+    model = _model()
+    payload = {"method": "sst_residual", "model_config": model.config.to_dict(),
+               "train_config": {}, "topology": "notoes_collapse5pc", "n_vertices": 615,
+               "step": 3, "metrics": {}, "generator": model.state_dict()}  # fmt: skip
+    return export_checkpoint(save_checkpoint(path.parent / "run.pt", payload), path)
+
+
+def _written(folder) -> np.ndarray:
+    """A run's frames as written (a random network's bodies fail read_sequence's checks)."""
+    import trimesh
+
+    files = sorted(folder.iterdir())
+    return np.stack([np.asarray(trimesh.load(f, process=False).vertices) for f in files])
+
+
+def test_sst_transfer_mirror_flag_writes_the_mirror_average(tiny_example, tmp_path):
+    from sst_core.cli.transfer import main
+    from sst_core.io import read_mesh, read_sequence
+
+    checkpoint = _residual_checkpoint(tmp_path / "model.pt")
+    for name, extra in (("plain", []), ("mirror", ["--mirror"])):
+        args = [str(tiny_example.identity), str(tiny_example.seq), "-o", str(tmp_path / name)]
+        assert main(args + ["--checkpoint", str(checkpoint)] + extra) == 0
+    identity = read_mesh(tiny_example.identity)
+    seq = read_sequence(tiny_example.seq)
+    with torch.no_grad():
+        want = run_model(load_checkpoint(checkpoint), torch.as_tensor(seq.vertices),
+                         torch.as_tensor(identity.vertices)[None].expand(len(seq.vertices), -1, -1),
+                         identity.faces, mirror=True)  # fmt: skip
+    plain, averaged = (_written(tmp_path / name) for name in ("plain", "mirror"))
+    assert np.abs(averaged - plain).max() > 1e-4
+    np.testing.assert_allclose(averaged, want.numpy(), atol=1e-5)
+
+
+def test_evaluate_mirror_averages_every_network(tiny_corpus, tmp_path):
+    from sst_core.evaluate import evaluate
+
+    checkpoint = _residual_checkpoint(tmp_path / "model.pt")
+    splits = ["val_unseen_identity"]
+    reports = [evaluate(tiny_corpus, {"m": checkpoint}, splits=splits, progress=False, mirror=m)
+               for m in (False, True)]  # fmt: skip
+    plain, averaged = (r.methods["m"]["val_unseen_identity"]["rmse_m"] for r in reports)
+    copy = reports[1].methods["copy_input"]["val_unseen_identity"]["rmse_m"]
+    assert plain != averaged
+    assert copy == reports[0].methods["copy_input"]["val_unseen_identity"]["rmse_m"]

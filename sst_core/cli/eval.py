@@ -38,6 +38,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=4, help="triplets per forward pass")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     p.add_argument("--force", action="store_true", help="overwrite an existing report")
+    p.add_argument(
+        "--mirror",
+        action="store_true",
+        help="average each network's answer with its mirror image's (2x the time)",
+    )
     return p
 
 
@@ -64,6 +69,7 @@ def _main(argv) -> int:
     report = evaluate(
         args.corpus, checkpoints, copy_floor=args.copy_floor, splits=args.splits,
         batch_size=args.batch, device=args.device, arap=args.arap, budget=budget,
+        mirror=args.mirror,
     )  # fmt: skip
     for path in write_report(report, args.out, force=args.force):
         print(f"wrote {path}")

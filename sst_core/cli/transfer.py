@@ -20,6 +20,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, choices=["cpu", "cuda"])
     p.add_argument("--y-up", action="store_true", help="inputs are Y up; convert to Z up")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument(
+        "--mirror",
+        action="store_true",
+        help="average each frame's answer with its mirror image's (2x the time)",
+    )
     return p
 
 
@@ -30,6 +35,7 @@ def _main(argv) -> int:
     written = transfer_files(
         args.identity, args.seq_dir, args.out, checkpoint=args.checkpoint,
         batch_size=args.batch, device=args.device, force=args.force, y_up=args.y_up,
+        mirror=args.mirror,
     )  # fmt: skip
     print(f"wrote {len(written)} frames to {args.out}")
     return 0
