@@ -7,6 +7,7 @@ without ``--force``, no display for a window) is one line on stderr and exit sta
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import re
 from pathlib import Path
 
@@ -89,6 +90,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--cache-dir", type=Path, help="model-output cache, one file per frame "
                    "(default $SST_CACHE/viewer, else ~/.cache/sst/viewer)")
     p.add_argument("--batch-size", type=_positive(int), default=8)
+    p.add_argument("--mirror", action="store_true", help="models average each answer with "
+                   "their mirror image's (twice the time; not with --explore)")
     g = p.add_argument_group("live shape exploration (--explore; each option below implies it)")
     g.add_argument("--explore", action="store_true", help="the identity is an anny body: a "
                    "slider per phenotype parameter, garment, source body and motion keys; "
@@ -105,9 +108,9 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _explore(p, args, config: ViewerConfig, outputs: app.Outputs) -> None:
-    if args.identity or args.seq_dir or args.gt or args.method or args.output:
+    if args.identity or args.seq_dir or args.gt or args.method or args.output or args.mirror:
         p.error("--explore builds its own identity and frames: no IDENTITY, SEQ_DIR, --gt, "
-                "--method or --output")
+                "--method, --output or --mirror")
     if args.sweep and (args.out is None or args.turntable or args.video):
         p.error("--sweep writes a figure: add --out FIGURE.png (no --turntable or --video)")
     if args.frames and args.out is None:
@@ -146,7 +149,7 @@ def _main(argv) -> int:
         _explore(p, args, config, outputs)
         return 0
     if args.demo:
-        if args.identity or args.seq_dir or outputs.any or args.method or args.output:
+        if any((args.identity, args.seq_dir, outputs.any, args.method, args.output, args.mirror)):
             p.error("--demo takes no inputs, methods or outputs of its own")
         app.run_demo(config=config, force=args.force, cache_dir=args.cache_dir)
         return 0
@@ -160,6 +163,8 @@ def _main(argv) -> int:
     methods += [MethodSpec.parse(m, "checkpoint") for m in args.method]
     if not methods:
         methods = [MethodSpec(DEFAULT_NAME)]  # the shipped model
+    if args.mirror:
+        methods = [dataclasses.replace(m, mirror=True) for m in methods]
     methods += [MethodSpec.parse(m, "folder") for m in args.output]
     app.open_viewer(
         args.identity,

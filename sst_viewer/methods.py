@@ -31,11 +31,15 @@ class MethodSpec:
         A model checkpoint; ``None`` with ``folder`` ``None`` is the shipped model.
     folder : Path or None
         Precomputed output meshes.
+    mirror : bool
+        For a model: average each answer with its mirror image's
+        (:mod:`sst_core.symmetry`; ``sst-view --mirror``), whatever its checkpoint says.
     """
 
     name: str
     checkpoint: Path | None = None
     folder: Path | None = None
+    mirror: bool = False
 
     @staticmethod
     def parse(text: str, kind: str) -> "MethodSpec":
@@ -80,8 +84,13 @@ def method_track(
         source = spec.source
     else:
         model = load_model(spec.checkpoint)
-        cache = FrameCache(cache_dir, inputs.identity, inputs.faces, model.checkpoint.sha256)
+        if spec.mirror:
+            model.mirror_average = True
+        # the mirror average is another output of the same weights: another cache
+        fingerprint = model.checkpoint.sha256 + (":mirror" if spec.mirror else "")
+        cache = FrameCache(cache_dir, inputs.identity, inputs.faces, fingerprint)
         verts = model_frames(model, inputs.identity, inputs.faces, inputs.poses,
                              batch_size=batch_size, cache=cache, name=spec.name)
         source = f"{spec.source}, step {model.checkpoint.step:,}"
+        source += ", mirror average" if spec.mirror else ""
     return MethodTrack.of(spec.name, source, verts, inputs.reference, inputs.faces)

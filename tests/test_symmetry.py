@@ -201,3 +201,23 @@ def test_evaluate_mirror_averages_every_network(tiny_corpus, tmp_path):
     copy = reports[1].methods["copy_input"]["val_unseen_identity"]["rmse_m"]
     assert plain != averaged
     assert copy == reports[0].methods["copy_input"]["val_unseen_identity"]["rmse_m"]
+
+
+def test_sst_view_mirror_flag_caches_the_mirror_average_apart(tiny_example, tmp_path):
+    from sst_viewer.cli import main
+
+    checkpoint = _residual_checkpoint(tmp_path / "model.pt")
+    cache = tmp_path / "cache"
+    base = [str(tiny_example.identity), str(tiny_example.seq), "--checkpoint", str(checkpoint),
+            "--cache-dir", str(cache), "--size", "384x128", "--offscreen",
+            "--frames", "0"]  # fmt: skip
+    assert main([*base, "--out", str(tmp_path / "plain.png")]) == 0
+    assert main([*base, "--out", str(tmp_path / "mirror.png"), "--mirror"]) == 0
+    folders = sorted(cache.glob("transfer-*"))
+    assert len(folders) == 2  # one cache per output: plain and mirror-averaged
+    name = sorted(f.name for f in folders[0].glob("*.npy"))[0]  # a frame, keyed by its pose
+    a, b = (np.load(folder / name) for folder in folders)
+    assert np.abs(a - b).max() > 1e-4
+    with pytest.raises(SystemExit) as e:  # the explorer's live preview is plain
+        main(["--explore", "--mirror"])
+    assert e.value.code == 2
