@@ -14,11 +14,13 @@ anny's coarser topologies.
 The identity's AdaIN modulations are computed once per sequence; frames stream through
 the network in batches, so memory is bounded by the batch, not the sequence length.
 
-A model whose ``mirror_average`` is set (the shipped one: its checkpoint says so) also
-runs the mirror images of the identity and of each frame (:mod:`sst_core.symmetry`) and
-averages the two answers, on anny's symmetric topologies; that takes twice the time.
-``prepare_identity(..., mirror=False)`` runs the plain pass alone (the explorer's live
-preview does).
+A model whose ``mirror_average`` is set (by its checkpoint, ``sst-train --export
+--mirror-average``, or by a caller: ``--mirror`` of ``sst-transfer``, ``sst-eval`` and
+``sst-view``) also runs the mirror images of the identity and of each frame
+(:mod:`sst_core.symmetry`) and averages the two answers, on anny's symmetric
+topologies; that takes twice the time. The shipped checkpoint does not set it.
+``prepare_identity(..., mirror=False)`` runs the plain pass alone whatever the model
+says (the explorer's live preview does).
 """
 
 from __future__ import annotations
