@@ -265,10 +265,11 @@ def evaluate(
     corpus = Corpus(corpus)
     device = torch.device(device)
     models = load_methods(corpus, checkpoints, copy_floor, device, arap)
-    if mirror:
+    if mirror:  # the networks; other methods (the ARAP fit) have no mirror average
         for seeds in models.values():
             for model in seeds:
-                model.mirror_average = isinstance(model, torch.nn.Module)
+                if isinstance(model, torch.nn.Module):
+                    model.mirror_average = True
     if arap:
         from sst_core.arap import ArapMethod
 

@@ -9,9 +9,10 @@ the same topology, with the same faces, once its vertices are renumbered by the 
 
 - **training augmentation** (``TrainConfig.mirror``): a share of the triplets is
   mirrored, so the network sees every pose and build on both sides;
-- **a second opinion at inference** (:func:`sst_core.transfer.deform_world`'s
-  ``mirror``): the mirrored inputs run through the network too, and the answer mirrored
-  back is averaged with the plain answer; the two errors are partly independent.
+- **a second opinion at inference** (:func:`sst_core.transfer.prepare_identity`'s
+  ``mirror``, a model's ``mirror_average``): the mirrored inputs run through the
+  network too, and the answer mirrored back is averaged with the plain answer; the two
+  errors are partly independent.
 
 The reflection is ``x -> -x``, across a vertical plane: the model does not depend on
 where a body stands or which way it faces (:mod:`sst_core.frames`), and a reflection
@@ -95,8 +96,8 @@ def topology_mirror_map(faces, n_vertices: int, reference=None) -> np.ndarray | 
 def mirror(vertices: torch.Tensor, twin) -> torch.Tensor:
     """Mirror images of meshes ``(..., V, 3)``: reflected (``x -> -x``) and renumbered.
 
-    Its own inverse where ``twin`` is an involution (anny's 12,272-vertex topology: all
-    but 10 vertices, which lie within 0.4 mm of their twins).
+    Its own inverse where ``twin`` is an involution, as the maps of anny's topologies
+    read in the reference's canonical frame are (:func:`topology_mirror_map`).
     """
     twin = torch.as_tensor(twin, dtype=torch.int64, device=vertices.device)
     flip = torch.tensor(REFLECT, dtype=vertices.dtype, device=vertices.device)

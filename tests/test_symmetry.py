@@ -112,12 +112,17 @@ def test_mirror_average_is_ignored_on_a_topology_without_twins():
     assert prepared.mirrored is None and prepared.twin is None
 
 
-def test_export_records_the_mirror_average_and_load_sets_it(tmp_path):
+def _run_checkpoint(path):
+    """A training run's checkpoint of :func:`_model`, at 615 vertices."""
     model = _model()
     payload = {"method": "sst_residual", "model_config": model.config.to_dict(),
                "train_config": {}, "topology": "notoes_collapse5pc", "n_vertices": 615,
                "step": 3, "metrics": {}, "generator": model.state_dict()}  # fmt: skip
-    source = save_checkpoint(tmp_path / "run.pt", payload)
+    return save_checkpoint(path, payload)
+
+
+def test_export_records_the_mirror_average_and_load_sets_it(tmp_path):
+    source = _run_checkpoint(tmp_path / "run.pt")
     plain = export_checkpoint(source, tmp_path / "plain.pt")
     averaged = export_checkpoint(source, tmp_path / "averaged.pt", mirror_average=True)
     assert load_checkpoint(plain).mirror_average is False
@@ -156,11 +161,7 @@ def test_training_mirror_share_is_checked():
 
 
 def _residual_checkpoint(path):
-    model = _model()
-    payload = {"method": "sst_residual", "model_config": model.config.to_dict(),
-               "train_config": {}, "topology": "notoes_collapse5pc", "n_vertices": 615,
-               "step": 3, "metrics": {}, "generator": model.state_dict()}  # fmt: skip
-    return export_checkpoint(save_checkpoint(path.parent / "run.pt", payload), path)
+    return export_checkpoint(_run_checkpoint(path.parent / "run.pt"), path)
 
 
 def _written(folder) -> np.ndarray:
