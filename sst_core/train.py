@@ -123,6 +123,12 @@ class TrainConfig:
         <sst_core.residual.BaseResidual.deposed_pose>`), most of a step's cost: with 2,
         a step of the seventh fine-tune took 5.2 s against 8.5 (half as many poses per
         batch; ``docs/training/README.md``).
+    echo : int
+        Steps each drawn batch serves, each on a vertex subset of its own ("data
+        echoing", Choi et al. 2019). Drawing a batch (posing, de-posing, the base) takes
+        several times longer than the network's step on this machine's CPUs, so the
+        network can take more steps in the same wall time; 1 (the default) draws a new
+        batch every step.
     random_share : float
         Probability, per triplet, that the pose comes from a random clip
         (:mod:`sst_core.motions.random_poses`) rather than the keyframed library.
@@ -205,6 +211,7 @@ class TrainConfig:
     deposer: str = ""
     identity_poses: int = 0
     pairs_per_pose: int = 1
+    echo: int = 1
     random_share: float = 0.5
     mirror: float = 0.0
     normals: bool = True
@@ -246,7 +253,7 @@ class TrainConfig:
             "steps": 1, "batch": 1, "max_vertices": 1, "dist_vertices": 1,
             "val_every": 1, "val_triplets": 1, "ckpt_every": 1, "log_every": 1,
             "warmup": 0, "keep_every": 0, "stop_at": 0, "threads": 0, "minutes": 0,
-            "identity_poses": 0, "pairs_per_pose": 1,
+            "identity_poses": 0, "pairs_per_pose": 1, "echo": 1,
         }  # fmt: skip
         for name, low in at_least.items():
             value = getattr(self, name)
@@ -366,6 +373,54 @@ class Batch:
     edges: torch.Tensor  # (E, 2) into the subset
 
 
+@dataclasses.dataclass
+class WholeBatch:
+    """Whole-mesh model inputs in canonical frames, before :func:`cut_batch` takes a subset."""
+
+    pose: torch.Tensor  # (B, V, C_in), the base appended where the model reads one
+    identity: torch.Tensor  # (B, V, C_in)
+    gt: torch.Tensor  # (B, V, 3)
+
+
+def whole_inputs(triplets: Triplets, faces=None, base=None, depose=None) -> WholeBatch:
+    """The canonical frames, normals, de-posed identities and base of :func:`make_batch`."""
+    given = triplets.identity
+    posed = torch.as_tensor(triplets.identity_motion >= 0)
+    if depose is not None and bool(posed.any()):
+        given = given.clone()
+        given[posed] = depose(given[posed], faces)
+    id_frame = identity_frame(given)
+    identity = canonical_inputs(given, id_frame, faces)
+    frame = pose_frame(triplets.pose, identity[..., :3])
+    pose = canonical_inputs(triplets.pose, frame, faces)
+    if base is not None:
+        pose = base(pose, identity[..., :3], faces)
+    return WholeBatch(pose, identity, frame.to_canonical(triplets.gt))
+
+
+def cut_batch(
+    whole: WholeBatch, edges, max_vertices: int, generator, device, whole_pose: bool = False
+) -> Batch:
+    """The vertex subset of :func:`make_batch`, drawn from ``generator``."""
+    n = whole.pose.shape[1]
+    if max_vertices:
+        index, sub_edges = edge_subset(edges, max_vertices // 2, generator)
+    elif whole_pose:
+        index = torch.randperm(n, generator=generator)
+        rank = torch.empty_like(index)
+        rank[index] = torch.arange(n)
+        sub_edges = rank[edges]
+    else:
+        index, sub_edges = torch.arange(n), edges
+    pose_index = torch.randperm(n, generator=generator) if whole_pose else index
+    return Batch(
+        pose=whole.pose[:, pose_index].to(device),
+        identity=whole.identity[:, index].to(device),
+        gt=whole.gt[:, index].to(device),
+        edges=sub_edges.to(device),
+    )
+
+
 def make_batch(
     triplets: Triplets,
     edges,
@@ -389,35 +444,8 @@ def make_batch(
     neutral pose first, as inference does; neutral ones are read as given (they are
     below its ramp).
     """
-    given = triplets.identity
-    posed = torch.as_tensor(triplets.identity_motion >= 0)
-    if depose is not None and bool(posed.any()):
-        given = given.clone()
-        given[posed] = depose(given[posed], faces)
-    id_frame = identity_frame(given)
-    identity = canonical_inputs(given, id_frame, faces)
-    frame = pose_frame(triplets.pose, identity[..., :3])
-    pose = canonical_inputs(triplets.pose, frame, faces)
-    if base is not None:
-        pose = base(pose, identity[..., :3], faces)
-    gt = frame.to_canonical(triplets.gt)
-    n = triplets.pose.shape[1]
-    if max_vertices:
-        index, sub_edges = edge_subset(edges, max_vertices // 2, generator)
-    elif whole_pose:
-        index = torch.randperm(n, generator=generator)
-        rank = torch.empty_like(index)
-        rank[index] = torch.arange(n)
-        sub_edges = rank[edges]
-    else:
-        index, sub_edges = torch.arange(n), edges
-    pose_index = torch.randperm(n, generator=generator) if whole_pose else index
-    return Batch(
-        pose=pose[:, pose_index].to(device),
-        identity=identity[:, index].to(device),
-        gt=gt[:, index].to(device),
-        edges=sub_edges.to(device),
-    )
+    whole = whole_inputs(triplets, faces, base, depose)
+    return cut_batch(whole, edges, max_vertices, generator, device, whole_pose)
 
 
 LOSS_KINDS = ("paper", "npt")
@@ -543,6 +571,10 @@ class Trainer:
         self._prefetch = ThreadPoolExecutor(1) if self.base is not None else None
         self._next = None
         self._pending_state = None
+        # TrainConfig.echo: the batch in use, its steps so far, and the draw states before
+        # it and before the one drawn ahead (a resume draws the batch in use again)
+        self._whole, self._uses, self._resumed_uses = None, 0, 0
+        self._whole_state, self._ahead_state = None, None
         self.step = 0
         self.elapsed_s = 0.0  # training wall time over every session of the run
         self.metrics = {}
@@ -554,7 +586,9 @@ class Trainer:
         cfg = self.config
         for group in self.g_opt.param_groups:
             group["lr"] = learning_rate(cfg, self.step, self.elapsed_s)
-        if self._prefetch is None:
+        if cfg.echo > 1:
+            batch = self._echoed_batch()
+        elif self._prefetch is None:
             batch = self._draw(self.torch_rng)
         else:
             batch = (self._next or self._prefetch.submit(self._draw, self.batch_rng)).result()
@@ -590,6 +624,14 @@ class Trainer:
     def _draw(self, generator: torch.Generator) -> Batch:
         """Sample training triplets and cut their batch."""
         cfg = self.config
+        return cut_batch(
+            self._draw_whole(), self.edges, cfg.max_vertices, generator, self.device,
+            self.generator.pools_pose,
+        )  # fmt: skip
+
+    def _draw_whole(self) -> WholeBatch:
+        """Sample training triplets: their whole-mesh inputs (:func:`whole_inputs`)."""
+        cfg = self.config
         if cfg.task == "depose" and cfg.depose_from == "pose":  # the posing bodies
             triplets = self.deposing(self.posing_bodies(
                 self.corpus.sample("train", cfg.batch, self.rng, 0.0, cfg.random_share)
@@ -608,9 +650,30 @@ class Trainer:
             triplets, depose = self.kept_deposed(triplets), None  # all de-posed now
         if cfg.mirror:
             triplets = self.mirrored(triplets)
-        return make_batch(
-            triplets, self.edges, cfg.max_vertices, generator, self.device, self.faces,
-            whole_pose=self.generator.pools_pose, base=self.base, depose=depose,
+        return whole_inputs(triplets, self.faces, self.base, depose)
+
+    def _echoed_batch(self) -> Batch:
+        """The next step's batch under ``TrainConfig.echo``: a new subset of the batch in use.
+
+        A batch is drawn (ahead, in the batch thread, where the model reads a base) once
+        the one in use has served ``echo`` steps; the subsets are cut here, from
+        ``batch_rng``, which the batch thread then never touches.
+        """
+        cfg = self.config
+        if self._whole is None or self._uses >= cfg.echo:
+            if self._next is not None:
+                self._whole, self._whole_state = self._next.result(), self._ahead_state
+            else:
+                self._whole_state = self.rng.bit_generator.state
+                self._whole = self._draw_whole()
+            self._uses, self._resumed_uses = self._resumed_uses, 0
+            if self._prefetch is not None:
+                self._ahead_state = self.rng.bit_generator.state
+                self._next = self._prefetch.submit(self._draw_whole)
+        self._uses += 1
+        return cut_batch(
+            self._whole, self.edges, cfg.max_vertices, self.batch_rng, self.device,
+            self.generator.pools_pose,
         )  # fmt: skip
 
     def mirrored(self, triplets: Triplets) -> Triplets:
@@ -730,6 +793,11 @@ class Trainer:
     def _rng_states(self) -> list:
         # a batch drawn ahead is drawn again after a resume: save the state before it
         state = {"torch": self.torch_rng.get_state(), **(self._pending_state or self._draw_state())}
+        if self.config.echo > 1:  # the batch in use is drawn again, and its steps counted
+            if self._whole is not None and self._uses < self.config.echo:
+                state["numpy"], state["echo_uses"] = self._whole_state, self._uses
+            elif self._next is not None:
+                state["numpy"] = self._ahead_state
         if self.world == 1:
             return [state]
         gathered = [None] * self.world
@@ -782,6 +850,7 @@ class Trainer:
         self.torch_rng.set_state(state["torch"])
         if "batch_torch" in state:
             self.batch_rng.set_state(state["batch_torch"])
+        self._resumed_uses = int(state.get("echo_uses", 0)) if self.config.echo > 1 else 0
         return True
 
     # -- logging --------------------------------------------------------------------------

@@ -277,6 +277,54 @@ def test_resume_after_an_interruption_gives_the_same_losses(tiny_corpus, tmp_pat
             torch.testing.assert_close(sb[part][k], v, rtol=1e-6, atol=1e-7)
 
 
+@pytest.mark.parametrize("method", ["sst", "sst_residual"], ids=["drawn inline", "drawn ahead"])
+def test_echo_serves_each_drawn_batch_for_echo_steps(tiny_corpus, tmp_path, method):
+    trainer = Trainer(_config(tiny_corpus, tmp_path, method=method, echo=3))
+    draws = []
+    draw = trainer._draw_whole
+    trainer._draw_whole = lambda: draws.append(1) or draw()
+    wholes, batches = [], []
+    for _ in range(6):
+        batches.append(trainer._echoed_batch())
+        wholes.append(trainer._whole)
+    assert [w is wholes[0] for w in wholes] == [True] * 3 + [False] * 3
+    assert wholes[3] is wholes[5] and wholes[3] is not wholes[0]
+    if trainer._next is not None:  # one more drawn ahead where the model reads a base
+        trainer._next.result()
+    assert len(draws) == (3 if method == "sst_residual" else 2)
+    for batch, whole in zip(batches, wholes):  # each a subset of its whole batch's meshes
+        rows = [int(torch.cdist(g[None], whole.gt[0]).argmin()) for g in batch.gt[0]]
+        torch.testing.assert_close(whole.gt[0, rows], batch.gt[0])
+        torch.testing.assert_close(whole.identity[0, rows], batch.identity[0])
+    assert not torch.equal(batches[0].gt, batches[1].gt)  # another subset each step
+
+
+@pytest.mark.parametrize(
+    "method,echo,stop",
+    [("sst_residual", 2, 3), ("sst_residual", 3, 3), ("sst", 3, 2)],
+    ids=["mid-batch, drawn ahead", "at a batch's end", "mid-batch, drawn inline"],
+)
+def test_echo_resumes_exactly(tiny_corpus, tmp_path, method, echo, stop):
+    cfg = dict(method=method, echo=echo, identity_posed=0.5, ckpt_every=2)
+    straight, staged = tmp_path / "straight", tmp_path / "staged"
+    Trainer(_config(tiny_corpus, straight, **cfg)).fit(progress=False)
+    Trainer(_config(tiny_corpus, staged, stop_at=stop, **cfg)).fit(progress=False)
+    saved = read_checkpoint(staged / "last.pt")["rng"][0]
+    assert saved.get("echo_uses", 0) == stop % echo
+    Trainer(_config(tiny_corpus, staged, **cfg)).fit(resume=True, progress=False)
+    _assert_same_records(
+        [r for r in _losses(straight) if "rec" in r], [r for r in _losses(staged) if "rec" in r]
+    )
+    sa, sb = read_checkpoint(straight / "last.pt"), read_checkpoint(staged / "last.pt")
+    for k, v in sa["generator"].items():
+        torch.testing.assert_close(sb["generator"][k], v, rtol=1e-6, atol=1e-7)
+
+
+def test_echo_below_one_is_refused(tiny_corpus, tmp_path):
+    with pytest.raises(InputError, match="--echo: must be at least 1, got 0"):
+        _config(tiny_corpus, tmp_path, echo=0).check()
+
+
 def test_stop_at_then_resume_follows_the_longer_runs_schedule(tiny_corpus, tmp_path):
     straight, staged = tmp_path / "straight", tmp_path / "staged"
     Trainer(_config(tiny_corpus, straight, steps=4, ckpt_every=2)).fit(progress=False)
