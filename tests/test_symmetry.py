@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from test_residual import _config  # the tiny residual run's settings
 from torch import nn
 
 from sst_core.body import Identity, get_body
@@ -131,16 +132,10 @@ def test_export_records_the_mirror_average_and_load_sets_it(tmp_path):
     assert load_checkpoint(again).mirror_average is False  # the flag is the export's choice
 
 
-def _config(corpus, out, **overrides) -> TrainConfig:
-    values = dict(corpus=str(corpus), out=str(out), preset="tiny", method="sst_residual",
-                  steps=2, batch=4, max_vertices=128, warmup=1, dist_vertices=64,
-                  val_every=1000, val_triplets=2, ckpt_every=2, log_every=1, threads=1)  # fmt: skip
-    values.update(overrides)
-    return TrainConfig(**values)
-
-
 def test_training_mirrors_a_share_of_whole_triplets_pose_groups_together(tiny_corpus, tmp_path):
-    trainer = Trainer(_config(tiny_corpus, tmp_path, mirror=0.5, pairs_per_pose=2, batch=8))
+    shares = dict(mirror=0.5, pairs_per_pose=2)
+    config = _config(tiny_corpus, tmp_path, batch=8, steps=2, warmup=1, **shares)
+    trainer = Trainer(config)
     t = trainer.corpus.sample("train", 8, np.random.default_rng(3), 0.5, 0.5, 0, 2)
     out = trainer.mirrored(dataclasses.replace(t))
     twin = trainer._twin
