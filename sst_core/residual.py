@@ -46,7 +46,7 @@ correction over the surface before it is added.
 
 The means make the model independent of vertex count and order (training runs on
 vertex subsets); the base needs the faces, so :meth:`BaseResidual.with_base` is called
-by :func:`sst_core.transfer.deform_world` and :func:`sst_core.train.make_batch`, on
+by :func:`sst_core.transfer.deform_world` and :func:`sst_core.batches.make_batch`, on
 whole meshes in their canonical frames, before any subset is cut.
 """
 

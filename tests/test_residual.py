@@ -11,6 +11,7 @@ from torch import nn
 
 from sst_core import arap, residual
 from sst_core.arap import BODY_AREA_M2, PULL_LENGTH, ArapFit, RotationTransfer
+from sst_core.batches import make_batch
 from sst_core.checkpoint import export_checkpoint, load_checkpoint, read_checkpoint
 from sst_core.cli import train as train_cli
 from sst_core.corpus import Corpus
@@ -20,7 +21,7 @@ from sst_core.geometry import mesh_edges
 from sst_core.metrics import rmse, rmse_centred
 from sst_core.model import PRESETS, ModelConfig
 from sst_core.residual import SIGNATURE_VERTICES, BaseResidual
-from sst_core.train import TrainConfig, Trainer, make_batch, warm_start
+from sst_core.train import TrainConfig, Trainer, warm_start
 from sst_core.transfer import run_model
 
 

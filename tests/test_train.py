@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from sst_core.batches import edge_subset, make_batch
 from sst_core.checkpoint import load_checkpoint, read_checkpoint
 from sst_core.corpus import SPLITS, Corpus
 from sst_core.errors import InputError
@@ -20,10 +21,8 @@ from sst_core.model import PRESETS, Generator
 from sst_core.train import (
     TrainConfig,
     Trainer,
-    edge_subset,
     generator_losses,
     learning_rate,
-    make_batch,
 )
 from sst_core.transfer import run_model
 
