@@ -90,6 +90,11 @@ PRESETS = {
     "small": ModelConfig(
         encoder=(64, 128, 256), decoder=(256, 128, 64), discriminator=(64, 128, 128)
     ),
+    # small's decoder twice as wide: sst-train --preset medium --init a small checkpoint
+    # widens it without changing what it computes (sst_core.train.warm_start)
+    "medium": ModelConfig(
+        encoder=(64, 128, 512), decoder=(512, 256, 128), discriminator=(64, 128, 128)
+    ),
     "tiny": ModelConfig(encoder=(16, 32, 64), decoder=(64, 32, 16), discriminator=(16, 32, 32)),
 }
 

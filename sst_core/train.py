@@ -48,7 +48,7 @@ from sst_core.losses import (
 from sst_core.metrics import hausdorff_batch, rmse, rmse_canonical
 from sst_core.model import PRESETS, Discriminator
 from sst_core.plots import plot_curves
-from sst_core.residual import context_problem
+from sst_core.residual import CODE, context_problem
 from sst_core.symmetry import mirror, topology_mirror_map
 from sst_core.transfer import predict
 
@@ -307,8 +307,14 @@ def cli_flag(name: str) -> str:
 def warm_start(generator: torch.nn.Module, path) -> None:
     """Load a checkpoint's generator weights into ``generator``, adapting what changed.
 
-    - Input channels added since (normals): their weights start at zero, so the
+    - Input channels added since (normals, context): their weights start at zero, so the
       warm-started model first computes what the checkpoint computed.
+    - A wider preset (``sst-train --preset medium --init`` a ``small`` checkpoint): each
+      layer's old channels keep their weights and read nothing from the new ones, whose
+      own weights start as initialised; every layer's normalisation is per channel, and
+      the head, anchor and placement read the new channels with zero weights, so the
+      model again first computes what the checkpoint computed (function-preserving
+      widening, Chen et al. 2016, *Net2Net*).
     - A format-1 checkpoint saw z above the floor; canonical frames put the centroid at
       the origin, so the input layers' biases absorb the mean centroid height
       (:data:`FORMAT1_CENTROID_Z`), again keeping the function close to the checkpoint's.
@@ -317,19 +323,39 @@ def warm_start(generator: torch.nn.Module, path) -> None:
     state = generator.state_dict()
     format1 = data.get("format", 1) < 2
     for key, value in data["generator"].items():
-        value = value.float()
-        target = state[key]
-        if value.shape != target.shape:  # conv weights (out, in, 1): pad new in-channels
-            padded = torch.zeros_like(target)
-            padded[:, : value.shape[1]] = value
-            value = padded
-        state[key] = value
+        state[key] = _grown(path, key, value.float(), state[key])
     if format1:
         for key in [k for k in state if k.endswith(".weight") and state[k].ndim == 3]:
             if state[key].shape[1] in (3, 6) and key.replace(".weight", ".bias") in state:
                 bias = key.replace(".weight", ".bias")
                 state[bias] = state[bias] + FORMAT1_CENTROID_Z * state[key][:, 2, 0]
     generator.load_state_dict(state)
+
+
+def _grown(path, key: str, value: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """A checkpoint's ``value`` in the shape of ``target``, its freshly drawn counterpart.
+
+    Old entries are kept, old outputs read new inputs with zero weights, new outputs keep
+    their initial values (:func:`warm_start`).
+    """
+    if value.shape == target.shape:
+        return value
+    if value.ndim != target.ndim or any(a > b for a, b in zip(value.shape, target.shape)):
+        raise InputError(
+            path,
+            f"{key} is {tuple(value.shape)} here and {tuple(target.shape)} in the "
+            "preset: --init can widen a model, not narrow it",
+        )
+    if key == "placement.0.weight":  # reads [pooled features, identity code]: keep the code's
+        features = value.shape[1] - CODE  # columns at the end, new feature columns between
+        wider = torch.zeros(value.shape[0], target.shape[1])
+        wider[:, :features], wider[:, -CODE:] = value[:, :features], value[:, features:]
+        value = wider
+    grown = target.clone()
+    if value.ndim > 1:
+        grown[: value.shape[0]] = 0
+    grown[tuple(slice(0, n) for n in value.shape)] = value
+    return grown
 
 
 FORMAT1_CENTROID_Z = 1.14  # m: mean vertex centroid height of the neutral training identities

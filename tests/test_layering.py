@@ -3,7 +3,10 @@
 import subprocess
 import sys
 
-CORE = ("model", "batches", "train", "transfer", "evaluate", "corpus", "schedule", "frames", "sequence")
+CORE = (
+    "model", "batches", "train", "transfer", "evaluate", "corpus", "schedule", "frames",
+    "sequence",
+)  # fmt: skip
 
 
 def test_core_imports_no_viewer_pyvista_or_vtk():

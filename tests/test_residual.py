@@ -672,6 +672,51 @@ def test_context_channels_warm_start_as_the_model_without_them(tiny_corpus, tmp_
     assert wide.encoder[0].in_channels == 33 and not wide.encoder[0].weight[:, 21:].any()
 
 
+def _wider(config: ModelConfig, seed=1) -> BaseResidual:
+    torch.manual_seed(seed)
+    wide = dataclasses.replace(
+        config,
+        encoder=tuple(2 * w for w in config.encoder),
+        decoder=tuple(2 * w for w in config.decoder),
+    )
+    return BaseResidual(wide)
+
+
+def test_a_wider_preset_warm_starts_as_the_narrow_model_and_learns_in_its_new_channels(
+    tiny_corpus, tmp_path
+):
+    corpus, t = _triplets(tiny_corpus, 2)
+    narrow = _model(trained=True, base_rotations="pose", context=(0.05,))
+    path = tmp_path / "narrow.pt"
+    state = {"generator": narrow.state_dict(), "model_config": narrow.config.to_dict()}
+    torch.save({"format": 2, **state}, path)
+    wide = _wider(narrow.config)
+    warm_start(wide, str(path))
+    wide.eval()
+    with torch.no_grad():
+        want = run_model(narrow, t.pose, t.identity, corpus.faces)
+        got = run_model(wide, t.pose, t.identity, corpus.faces)
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=0)
+    old = narrow.config.decoder[-1]
+    assert wide.head.weight.shape[1] == 2 * old and not wide.head.weight[:, old:].any()
+    assert wide.blocks[0].conv1.weight[narrow.config.decoder[0]:].any()  # new rows as drawn
+    # one gradient step moves the output through the new channels
+    wide.train()
+    out = run_model(wide, t.pose, t.identity, corpus.faces)
+    (out - t.gt).square().mean().backward()
+    assert wide.head.weight.grad[:, old:].abs().sum() > 0
+
+
+def test_a_narrower_preset_is_refused_naming_the_checkpoint(tiny_corpus, tmp_path):
+    narrow = _model(base_rotations="pose")
+    wide = _wider(narrow.config)
+    path = tmp_path / "wide.pt"
+    torch.save({"format": 2, "generator": wide.state_dict(),
+                "model_config": wide.config.to_dict()}, path)  # fmt: skip
+    with pytest.raises(InputError, match=r"wide\.pt: .* can widen a model, not narrow it"):
+        warm_start(narrow, str(path))
+
+
 @pytest.mark.parametrize("context", [(0.0,), (0.05, 0.02), (-0.1, 0.2)])
 def test_context_lengths_must_be_positive_and_ascending(tiny_corpus, tmp_path, context):
     with pytest.raises(ValueError, match="context lengths"):
