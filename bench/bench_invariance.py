@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", help="default: the shipped model")
     p.add_argument("--triplets", type=int, default=16)
     p.add_argument("--coarse", help="a corpus of another topology (optional)")
-    p.add_argument("--out", default="bench/results/bench_invariance.txt")
+    p.add_argument("--out", default=str(Path(__file__).parent / "results" / "bench_invariance.txt"))
     args = p.parse_args(argv)
     model = load_checkpoint(args.checkpoint) if args.checkpoint else load_pretrained()
     corpus = Corpus(args.corpus)
