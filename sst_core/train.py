@@ -23,6 +23,7 @@ import functools
 import json
 import math
 import os
+import pickle
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -494,6 +495,7 @@ class Trainer:
         self._prefetch = ThreadPoolExecutor(1) if self.base is not None else None
         self._next = None
         self._pending_state = None
+        self._gather_buffers = None  # the last gather_objects tensors: see there
         # TrainConfig.echo: the batch in use, its steps so far, and the draw states before
         # it and before the one drawn ahead (a resume draws the batch in use again)
         self._whole, self._uses, self._resumed_uses = None, 0, 0
@@ -723,8 +725,7 @@ class Trainer:
                 state["numpy"] = self._ahead_state
         if self.world == 1:
             return [state]
-        gathered = [None] * self.world
-        torch.distributed.all_gather_object(gathered, state)
+        gathered, self._gather_buffers = gather_objects(state, self.world)
         return gathered
 
     def save(self, name: str = "last.pt") -> None:
@@ -841,8 +842,10 @@ class Trainer:
 
         A process that leaves with its gloo group alive can abort at exit ("terminate
         called without an active exception", pytorch/pytorch#190489): one rank of the
-        two-process test run did, after a finished run. ``synchronise`` waits for every
-        rank first; after a failure it is off, since the other ranks may never come.
+        two-process test run did, after a finished run. Another rank once hung in the
+        group's destructor instead (see :func:`gather_objects`). ``synchronise`` waits
+        for every rank first; after a failure it is off, since the other ranks may
+        never come.
         """
         if self._prefetch is not None:
             self._prefetch.shutdown(wait=True, cancel_futures=True)
@@ -850,8 +853,13 @@ class Trainer:
         if self._owns_group and torch.distributed.is_initialized():
             if synchronise:  # no rank tears down while another still talks
                 torch.distributed.barrier()
+            # the wrappers' reducers go while the group still lives, so that the group's
+            # own destruction (which joins gloo's worker threads) happens in
+            # destroy_process_group; see gather_objects for why no worker waits on the GIL
+            self.g, self.d = self.generator, self.discriminator
             torch.distributed.destroy_process_group()
             self._owns_group = False
+        self._gather_buffers = None
 
     def _out_of_time(self) -> bool:
         return bool(self.config.minutes) and self.elapsed_s >= 60.0 * self.config.minutes
@@ -885,6 +893,29 @@ class Trainer:
                 self.save()
             if cfg.keep_every and self.step % cfg.keep_every == 0:
                 self.save(f"step_{self.step:06d}.pt")
+
+
+def gather_objects(obj, world: int) -> tuple[list, tuple]:
+    """Every rank's picklable ``obj``, in rank order, and the tensors that carried them.
+
+    ``torch.distributed.all_gather_object`` drops its tensors when it returns, so a
+    gloo worker thread may hold their last reference and free them later; freeing a
+    tensor that Python has seen takes the GIL. A rank of the two-process test hung
+    that way (gdb): its main thread, holding the GIL, destroyed the DDP reducer and
+    with it the group, whose destructor joins the worker, which waited for the GIL
+    to free an all-gather's tensor. Here the caller keeps the returned tensors until
+    the group is gone (:meth:`Trainer.close`), so no worker frees them.
+    """
+    payload = torch.frombuffer(bytearray(pickle.dumps(obj)), dtype=torch.uint8)
+    size = torch.tensor([payload.numel()], dtype=torch.long)
+    sizes = [torch.zeros_like(size) for _ in range(world)]
+    torch.distributed.all_gather(sizes, size)
+    padded = torch.zeros(int(max(sizes)), dtype=torch.uint8)
+    padded[: payload.numel()] = payload
+    received = [torch.empty_like(padded) for _ in range(world)]
+    torch.distributed.all_gather(received, padded)
+    objects = [pickle.loads(r[: int(n)].numpy().tobytes()) for r, n in zip(received, sizes)]
+    return objects, (payload, size, sizes, padded, received)
 
 
 def train(config: TrainConfig, resume: bool = False, progress: bool = True) -> dict:

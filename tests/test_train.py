@@ -3,6 +3,7 @@
 import json
 import math
 import os
+import pickle
 import subprocess
 import sys
 import time
@@ -21,6 +22,7 @@ from sst_core.model import PRESETS, Generator
 from sst_core.train import (
     TrainConfig,
     Trainer,
+    gather_objects,
     generator_losses,
     learning_rate,
 )
@@ -367,6 +369,18 @@ def test_two_process_ddp_run_on_gloo(tiny_corpus, tmp_path):
     assert [r["step"] for r in records if "rec" in r] == [1, 2, 3, 4]  # rank 0 alone logs
     assert all(math.isfinite(r["total"]) for r in records if "total" in r)
     assert any("val" in r for r in records)
+
+
+def test_gather_objects_returns_every_rank_and_keeps_its_tensors(tmp_path):
+    store = torch.distributed.FileStore(str(tmp_path / "store"), 1)
+    torch.distributed.init_process_group("gloo", store=store, rank=0, world_size=1)
+    try:
+        state = {"numpy": np.random.default_rng(3).bit_generator.state, "echo_uses": 2}
+        gathered, kept = gather_objects(state, 1)
+    finally:
+        torch.distributed.destroy_process_group()
+    assert gathered == [state]
+    assert kept[0].numel() == len(pickle.dumps(state))  # the payload, held by the caller
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
