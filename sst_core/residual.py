@@ -79,6 +79,9 @@ CONTEXT_CHANNELS = 12
 SMOOTHING_LENGTH_M = 0.07
 # an identity this far (RMSE) from its de-posed mesh is read as it is, this far de-posed
 DEPOSE_FROM_M, DEPOSE_FULL_M = 0.06, 0.09
+# a posed identity of anny's topology that anny fits to within this (RMS) is de-posed by
+# the fit (:mod:`sst_core.fitting`); one fitted worse goes to the learnt de-poser
+FIT_MAX_RMS_M = 0.02
 DEPOSED_CACHE = 128  # de-posed poses kept by BaseResidual.deposed_pose (300 KB each here)
 # a pose is found again among them where its canonical vertices (_pose_signature) are
 # all this close to a kept one's; the first SIGNATURE_VERTICES are compared first
@@ -116,6 +119,16 @@ def anny_topology_reference(topology: str) -> tuple:
     return faces_digest(body.faces), neutral.numpy()
 
 
+def anny_topology(digest: str, n_vertices: int) -> str | None:
+    """The name of anny's topology with this vertex count and faces digest, or None."""
+    from sst_core.body import TOPOLOGIES
+
+    for topology, count in TOPOLOGIES.items():
+        if count == n_vertices and anny_topology_reference(topology)[0] == digest:
+            return topology
+    return None
+
+
 def anny_reference(digest: str, n_vertices: int) -> np.ndarray | None:
     """The reference body of anny (every phenotype 0.5) in the neutral pose, ``(V, 3)``.
 
@@ -123,12 +136,8 @@ def anny_reference(digest: str, n_vertices: int) -> np.ndarray | None:
     :func:`faces_digest` ``digest``); ``None`` for any other topology. Builds anny's
     model of that topology on first use.
     """
-    from sst_core.body import TOPOLOGIES
-
-    for topology, count in TOPOLOGIES.items():
-        if count == n_vertices and anny_topology_reference(topology)[0] == digest:
-            return anny_topology_reference(topology)[1]
-    return None
+    topology = anny_topology(digest, n_vertices)
+    return None if topology is None else anny_topology_reference(topology)[1]
 
 
 class _Diffuse(torch.autograd.Function):
@@ -429,7 +438,9 @@ class BaseResidual(Generator):
         return anny_reference(digest, n_vertices)
 
     @torch.no_grad()
-    def depose(self, identity: torch.Tensor, faces, ramp: bool = True) -> torch.Tensor:
+    def depose(
+        self, identity: torch.Tensor, faces, ramp: bool = True, fit: bool = False
+    ) -> torch.Tensor:
         """Identity meshes ``(B, V, 3)`` turned into the neutral pose, where one is known.
 
         An identity given in a pose of its own (the paper's identity mesh comes with
@@ -456,6 +467,15 @@ class BaseResidual(Generator):
         every mesh fully, however close to the neutral pose: the base's rotations are
         read from it (:meth:`_depose_poses`), and a pose 50 mm from the neutral one taken
         as neutral would give the base no rotation at all.
+
+        ``fit``: a posed identity of one of anny's topologies is de-posed by fitting anny
+        to it and undoing the fitted skinning (:func:`sst_core.fitting.fit_anny`: within
+        a millimetre or two of the true neutral mesh on the corpus's posed unseen
+        identities, against about 10 for the learnt de-poser), where the fit comes within
+        :data:`FIT_MAX_RMS_M` of the mesh; the rest go on as above. It takes seconds a
+        mesh, so inference asks for it (:func:`sst_core.transfer.prepare_identity`, once
+        per identity) and training does not: its posed identities come with their true
+        neutral meshes, which the fit stands for.
         """
         faces = torch.as_tensor(faces, dtype=torch.int64)
         reference = self.reference_for(faces.cpu().numpy(), identity.shape[1])
@@ -478,6 +498,19 @@ class BaseResidual(Generator):
         else:
             weight = torch.ones(len(given), dtype=given.dtype)
         posed = torch.nonzero(weight > 0)[:, 0]
+        topology = anny_topology(faces_digest(faces.cpu().numpy()), identity.shape[1])
+        if fit and topology is not None and len(posed):
+            from sst_core.fitting import can_fit, fit_anny_kept  # it builds anny: lazily
+
+            fitted = []
+            for row in posed.tolist() if can_fit(topology) else []:
+                result = fit_anny_kept(given[row].float().numpy(), topology)
+                if result.rms_m <= FIT_MAX_RMS_M:
+                    mesh = torch.as_tensor(result.neutral, dtype=given.dtype)[None]
+                    deposed[row] = onto_given(mesh, [row])[0]
+                    weight[row] = 1.0  # the fit keeps what a neutral mesh has: no blend
+                    fitted.append(row)
+            posed = torch.as_tensor([row for row in posed.tolist() if row not in fitted])
         out = given + weight[:, None, None] * (deposed - given)
         if self.deposer is not None and len(posed):  # neutral identities skip the network
             from sst_core.transfer import deform_world, prepare_identity  # imports this module

@@ -108,17 +108,20 @@ def prepare_identity(
     """Canonical frame and modulations of identities ``(B, V, 3)`` (world coordinates).
 
     A model that reads a base de-poses an identity given in a pose of its own
-    (:meth:`sst_core.residual.BaseResidual.depose`); ``neutral`` says the identity is
+    (:meth:`sst_core.residual.BaseResidual.depose`; one of anny's topologies by fitting
+    anny to it, :mod:`sst_core.fitting`); ``neutral`` says the identity is
     known to be in the neutral pose already (anny's bodies as the explorer builds them),
     which saves that step's rotation transfer. ``mirror``: also prepare the identity's
     mirror image, so that :func:`deform_world` averages the plain and the mirrored
-    answers (None: the model's ``mirror_average``); ignored on a topology with no
+    answers (None: the model's ``mirror_average``), the image of the identity as
+    de-posed, so that it is de-posed once; ignored on a topology with no
     twin map (:func:`sst_core.symmetry.topology_mirror_map`) or without faces.
     """
     faces_t = _faces_for(model, faces, identity.device)
     given = identity
     if getattr(model, "reads_base", False) and not neutral:
-        identity = model.depose(identity, faces_t)
+        identity = model.depose(identity, faces_t, fit=True)
+        given, neutral = identity, True  # the mirror image is the de-posed one's
     frame = identity_frame(identity)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)
     prepared = PreparedIdentity(frame, inputs[..., :3], model.style(inputs), faces_t)

@@ -1,0 +1,311 @@
+"""De-posing a mesh of one of anny's topologies by fitting anny to it.
+
+An identity given in a pose of its own has to be read in the neutral pose. The learnt
+de-poser (``sst-train --task depose``) leaves the corpus's posed identities about 10 mm
+from their true neutral meshes. For a mesh of anny's own topology the body model itself
+can do better: fit anny's build and pose to the mesh, then undo the fitted skinning.
+
+1. **The build, with no pose.** A vertex that anny skins to one bone alone (weight over
+   :data:`RIGID_WEIGHT`) moves rigidly with that bone, so each such region of the posed
+   mesh is the same region of the rest shape, moved rigidly. The phenotype is fitted to
+   those regions (:data:`RIGID_REGION_MIN` vertices or more), each aligned to its rest
+   counterpart by a rigid fit of its own. No pose enters this step, so pose and build
+   cannot trade against each other.
+2. **The pose.** Each bone's rotation from rest, in world axes, and the root's position
+   are fitted to the whole mesh with the phenotype of step 1, starting from each bone's
+   rigid fit (anny's ``world-orient`` parameterisation: a bone's head follows its parent,
+   so the skeleton stays joined). The error is squared at first, then robust (Cauchy,
+   :data:`ROBUST_SCALE_M`), so that garments and local changes, which anny's
+   parameters do not hold, pull the pose less.
+3. **The neutral mesh.** Each vertex's blended skinning transform is inverted and applied
+   to the *given* vertices, which gives the mesh's rest shape with everything the fit does
+   not model (garments, local changes, noise) still in it; that shape is then posed in
+   the neutral pose, feet on the floor, as the corpus poses every body.
+
+On the corpus's posed unseen identities (no garments) the result is within a millimetre
+of the true neutral mesh; on posed training bodies it is 0.5 to 0.8 mm without garments
+and a few millimetres with them (``docs/training/README.md``). The fit does not depend on
+where the mesh stands or which way it faces. It takes several seconds per mesh, so it is
+for identities (one per sequence), not for every frame. Only anny's 12,272-vertex topology
+has enough rigid regions for step 1 (:func:`can_fit`).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+import hashlib
+import threading
+
+import numpy as np
+import roma
+import torch
+
+from sst_core.body import PHENOTYPE_KEYS, RestShape, get_body
+
+RIGID_WEIGHT = 0.99
+RIGID_REGION_MIN = 20
+# a topology with fewer rigid regions than this leaves the build unknown (anny's 1,229 and
+# 615-vertex topologies have 3 and 1): it is not fitted (:func:`can_fit`)
+REGIONS_NEEDED = 8
+ROBUST_SCALE_M = 0.01
+FIT_EVERY = 3  # the pose is fitted on every third vertex; the inversion uses all of them
+FITS_KEPT = 16  # fit_anny_kept keeps this many fits, found again by the mesh's bytes
+
+
+@dataclasses.dataclass
+class AnnyFit:
+    """anny fitted to a posed mesh.
+
+    Attributes
+    ----------
+    phenotype : dict
+        The fitted build, :data:`sst_core.body.PHENOTYPE_KEYS` to values in [0, 1].
+    rms_m : float
+        RMS distance from the fitted anny body to the given mesh, metres.
+    neutral : np.ndarray
+        The given mesh in the neutral pose, feet on ``z = 0``, in anny's frame,
+        ``(V, 3)`` float32.
+    """
+
+    phenotype: dict
+    rms_m: float
+    neutral: np.ndarray
+
+
+class _Rig:
+    """anny's skinning of one topology, as differentiable torch pieces."""
+
+    def __init__(self, topology: str):
+        self.body = get_body(topology)
+        model = self.body.model
+        self.model = model
+        self.weights = model.vertex_bone_weights.float()  # (V, K)
+        self.indices = model.vertex_bone_indices.long()  # (V, K)
+        self.n_bones = self.body.n_bones
+        self.chain = (model.kinematic_chain_levels, model.kinematic_chain_indices)
+        self.n_local = len(model.local_change_labels)
+        # the phenotype's coefficients come first, then the local changes' (two each)
+        self.n_phenotype = model.blendshapes.shape[0] - 2 * self.n_local
+        top, arg = self.weights.max(dim=1)
+        bone = self.indices.gather(1, arg[:, None])[:, 0]
+        regions = []
+        for b in range(self.n_bones):
+            rows = torch.nonzero((top > RIGID_WEIGHT) & (bone == b))[:, 0]
+            if len(rows) >= RIGID_REGION_MIN:
+                regions.append(rows)
+        self.regions = regions
+        self.rigid = torch.cat(regions)  # (R,)
+        # each bone's vertices weighted by the square of their weight: its rigid fit
+        dense = torch.zeros(len(self.weights), self.n_bones)
+        dense.scatter_add_(1, self.indices, self.weights)
+        self.bone_weights = dense**2  # (V, J)
+
+    def coefficients(self, phenotype: torch.Tensor, local: bool = False) -> torch.Tensor:
+        """Blend-shape coefficients of phenotypes ``(B, 6)``.
+
+        The phenotype's alone, or all of them (no local change) with ``local``.
+        """
+        from anny.models.phenotype import phenotype_blendshape_weights
+
+        model = self.model
+        if local:
+            b = phenotype.shape[0]
+            return model._get_phenotype_blendshape_coefficients(
+                phenotype, torch.zeros(b, self.n_local), torch.zeros(b, 0)
+            )
+        # the first part of anny's own computation, without its per-label local changes
+        weights = phenotype_blendshape_weights(
+            phenotype,
+            model.phenotype_labels,
+            model.anchors,
+            model.stacked_phenotype_blend_shapes_mask,
+            extrapolate=model.extrapolate_phenotypes,
+        )
+        if model.phenotype_blendshape_projection is not None:
+            weights = weights @ model.phenotype_blendshape_projection
+        return weights
+
+    def rest(self, coefficients: torch.Tensor, rows=None) -> tuple:
+        """Rest vertices (of ``rows``) and bone heads, ``(B, R, 3)`` and ``(B, J, 3)``.
+
+        ``coefficients`` are the phenotype's alone (:meth:`coefficients`).
+        """
+        n = self.n_phenotype
+        template, shapes = self.model.template_vertices, self.model.blendshapes[:n]
+        if rows is not None:
+            template, shapes = template[rows], shapes[:, rows]
+        vertices = template[None] + torch.einsum("cpd,bc->bpd", shapes, coefficients)
+        heads = self.model.template_bone_heads[None] + torch.einsum(
+            "cjd,bc->bjd", self.model.bone_heads_blendshapes[:n], coefficients
+        )
+        return vertices.float(), heads.float()
+
+    def skin(self, coefficients, rotations, root, rows) -> tuple:
+        """Posed vertices of ``rows`` and their blended transforms ``(B, R, 4, 4)``.
+
+        ``rotations`` ``(B, J, 3, 3)``: each bone's rotation from rest in world axes;
+        ``root`` ``(B, 3)``: the root's head.
+        """
+        from anny.utils import kinematics
+
+        rest, heads = self.rest(coefficients, rows)
+        b = rotations.shape[0]
+        bone_poses = torch.eye(4).repeat(b, self.n_bones, 1, 1)
+        bone_poses[..., :3, 3] = heads  # rest orientations I: the deltas are the rotations
+        deltas = torch.eye(4).repeat(b, self.n_bones, 1, 1)
+        deltas[..., :3, :3] = rotations
+        deltas[:, 0, :3, 3] = root
+        transforms, _ = kinematics.forward_kinematic(self.chain, bone_poses, deltas, "world-orient")
+        blend = (
+            self.weights[rows][None, :, :, None, None] * transforms[:, self.indices[rows]]
+        ).sum(2)  # (B, R, 4, 4)
+        posed = (blend[..., :3, :3] @ rest[..., None])[..., 0] + blend[..., :3, 3]
+        return posed, blend
+
+
+@functools.lru_cache(maxsize=3)
+def _rig(topology: str) -> _Rig:
+    return _Rig(topology)
+
+
+def can_fit(topology: str) -> bool:
+    """Whether anny's ``topology`` has the rigid regions step 1 needs (its 12,272-vertex one)."""
+    return len(_rig(topology).regions) >= REGIONS_NEEDED
+
+
+def _lbfgs(params, loss_fn, iterations: int) -> None:
+    optimiser = torch.optim.LBFGS(
+        params,
+        lr=1.0,
+        max_iter=iterations,
+        history_size=30,
+        line_search_fn="strong_wolfe",
+        tolerance_grad=1e-12,
+        tolerance_change=1e-16,
+    )
+
+    def closure():
+        optimiser.zero_grad()
+        loss = loss_fn()
+        loss.backward()
+        return loss
+
+    optimiser.step(closure)
+
+
+def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, iterations: int) -> torch.Tensor:
+    """Step 1: the phenotype ``(1, 6)`` from the rigid regions alone."""
+    given = [mesh[rows] - mesh[rows].mean(0) for rows in rig.regions]
+    value = torch.full((1, len(PHENOTYPE_KEYS)), 0.5, requires_grad=True)
+
+    def loss():
+        rest, _ = rig.rest(rig.coefficients(value.clamp(0, 1)), rig.rigid)
+        total, start = 0.0, 0
+        for target in given:
+            part = rest[0, start : start + len(target)]
+            start += len(target)
+            part = part - part.mean(0)
+            rotation = roma.special_procrustes(target.T @ part)  # rest -> posed
+            total = total + (part @ rotation.T - target).pow(2).sum()
+        return total / len(rig.rigid) * 1e6  # mm^2
+
+    _lbfgs([value], loss, iterations)
+    return value.detach().clamp(0, 1)
+
+
+def _initial_pose(rig: _Rig, mesh: torch.Tensor, coefficients: torch.Tensor) -> tuple:
+    """Each bone's rigid fit from the rest shape to the mesh, and the root that centres it."""
+    every = torch.arange(len(mesh))
+    rest, heads = rig.rest(coefficients)
+    rotations = []
+    for b in range(rig.n_bones):
+        weight = rig.bone_weights[:, b]
+        if float(weight.sum()) < 1e-6:  # a bone that skins nothing turns with its parent
+            rotations.append(rotations[rig.model.bone_parents[b]] if b else torch.eye(3))
+            continue
+        rotations.append(roma.rigid_points_registration(rest[0], mesh, weights=weight)[0])
+    rotations = torch.stack(rotations)[None]  # (1, J, 3, 3)
+    root = heads[:, 0].clone()
+    posed, _ = rig.skin(coefficients, rotations, root, every)
+    root = root + (mesh - posed[0]).mean(0)
+    return roma.rotmat_to_rotvec(rotations), root
+
+
+def fit_anny(
+    mesh: np.ndarray, topology: str, build_iterations: int = 100, pose_iterations: int = 150
+) -> AnnyFit:
+    """Fit anny to one posed mesh of its ``topology`` ``(V, 3)``; see the module docstring."""
+    rig = _rig(topology)
+    if not can_fit(topology):
+        raise ValueError(
+            f"anny's {topology} has {len(rig.regions)} rigid regions, "
+            f"{REGIONS_NEEDED} are needed to fit its build"
+        )
+    given = torch.as_tensor(np.asarray(mesh, dtype=np.float32))
+    if given.shape != (len(rig.weights), 3):
+        raise ValueError(
+            f"a mesh of {given.shape[0]:,} vertices for anny's {topology} "
+            f"({len(rig.weights):,} vertices)"
+        )
+    with torch.enable_grad():
+        phenotype = _fit_phenotype(rig, given, build_iterations)
+        rotvecs, root = _initial_pose(rig, given, rig.coefficients(phenotype))
+        rows = torch.arange(0, len(given), FIT_EVERY)
+        target = given[rows]
+        value = phenotype.clone().requires_grad_(True)
+        rotvecs.requires_grad_(True)
+        root.requires_grad_(True)
+
+        def error():
+            coefficients = rig.coefficients(value.clamp(0, 1))
+            posed, _ = rig.skin(coefficients, roma.rotvec_to_rotmat(rotvecs), root, rows)
+            return (posed[0] - target).pow(2).sum(-1)  # (R,) m^2
+
+        _lbfgs([rotvecs, root, value], lambda: error().mean() * 1e6, pose_iterations)
+        _lbfgs(
+            [rotvecs, root, value],
+            lambda: torch.log1p(error() / ROBUST_SCALE_M**2).mean(),
+            pose_iterations // 2,
+        )
+    with torch.no_grad():
+        phenotype = value.clamp(0, 1)
+        coefficients = rig.coefficients(phenotype)
+        every = torch.arange(len(given))
+        posed, blend = rig.skin(coefficients, roma.rotvec_to_rotmat(rotvecs), root, every)
+        rms = float((posed[0] - given).pow(2).sum(-1).mean().sqrt())
+        inverse = torch.linalg.inv(blend[0].double())  # (V, 4, 4)
+        rest = (inverse[:, :3, :3] @ given.double()[:, :, None])[..., 0] + inverse[:, :3, 3]
+        every_coefficient = rig.coefficients(phenotype, local=True)
+        bone_poses = rig.model.get_rest_model(every_coefficient)["rest_bone_poses"].float()
+        shape = RestShape(rest.float()[None], bone_poses, torch.zeros(1), torch.ones(1))
+        neutral = rig.body.pose(shape, *rig.body.neutral_pose(1))[0]
+        neutral[:, 2] -= neutral[:, 2].min()
+    values = phenotype[0].tolist()
+    return AnnyFit(dict(zip(PHENOTYPE_KEYS, values)), rms, neutral.numpy())
+
+
+_kept: collections.OrderedDict = collections.OrderedDict()
+_kept_lock = threading.Lock()
+
+
+def fit_anny_kept(mesh: np.ndarray, topology: str) -> AnnyFit:
+    """:func:`fit_anny`, kept for the last :data:`FITS_KEPT` meshes given.
+
+    The explorer and ``sst-eval`` prepare the same identity again and again (a new
+    sequence, each batch of triplets); the fit takes seconds, so the same mesh is fitted
+    once.
+    """
+    values = np.ascontiguousarray(mesh, dtype=np.float32)
+    key = (topology, hashlib.sha256(values.tobytes()).hexdigest())
+    with _kept_lock:
+        if key in _kept:
+            _kept.move_to_end(key)
+            return _kept[key]
+    result = fit_anny(values, topology)
+    with _kept_lock:
+        _kept[key] = result
+        while len(_kept) > FITS_KEPT:
+            _kept.popitem(last=False)
+    return result

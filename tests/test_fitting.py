@@ -1,0 +1,96 @@
+"""Fitting anny to a posed mesh of its topology, to de-pose identities (sst_core.fitting)."""
+
+import numpy as np
+import pytest
+import roma
+import torch
+
+from sst_core.body import Garment, Identity, get_body
+from sst_core.fitting import can_fit, fit_anny, fit_anny_kept
+from sst_core.frames import identity_frame
+from sst_core.motions.library import get_motion, motion_names
+
+TOPO = "notoes"
+# a build off anny's phenotype anchors, as the corpus's unseen identities are
+BUILD = {"gender": 0.8, "age": 0.55, "muscle": 0.3, "weight": 0.35, "height": 0.9}
+
+
+def _canonical_rmse(a, b) -> float:
+    a, b = torch.as_tensor(a).double()[None], torch.as_tensor(b).double()[None]
+    a, b = identity_frame(a).to_canonical(a), identity_frame(b).to_canonical(b)
+    return float((a - b).pow(2).sum(-1).mean().sqrt())
+
+
+def _posed(identity: Identity, motion: str, frame: int) -> np.ndarray:
+    body = get_body(TOPO)
+    clip = get_motion(motion)
+    rotvecs = torch.tensor(clip.rotvecs[frame : frame + 1])
+    translation = torch.tensor(clip.translation[frame : frame + 1])
+    return body.pose(body.rest_shape([identity]), rotvecs, translation)[0].numpy()
+
+
+@pytest.fixture(scope="module")
+def posed_identity():
+    """An unseen build in a frame of a held-out motion, moved and turned; its neutral mesh."""
+    identity = Identity("fit", BUILD)
+    motion = motion_names("heldout")[0]
+    mesh = _posed(identity, motion, get_motion(motion).n_frames // 2)
+    turn = roma.rotvec_to_rotmat(torch.tensor([0.0, 0.0, 2.1])).numpy()
+    mesh = mesh @ turn.T + np.array([1.5, -0.7, 0.9])  # another origin, another heading
+    neutral = get_body(TOPO).neutral_vertices([identity])[0].numpy()
+    return mesh.astype(np.float32), neutral
+
+
+def test_fit_recovers_the_build_and_the_neutral_mesh_of_a_posed_identity(posed_identity):
+    mesh, neutral = posed_identity
+    assert _canonical_rmse(mesh, neutral) > 0.05  # the pose moves it by centimetres
+    fit = fit_anny_kept(mesh, TOPO)
+    assert fit.rms_m < 0.003, fit.rms_m
+    for key, value in BUILD.items():
+        assert abs(fit.phenotype[key] - value) < 0.05, (key, fit.phenotype)
+    # measured 0.1 to 2 mm on the corpus's posed unseen identities
+    assert _canonical_rmse(fit.neutral, neutral) < 0.003
+    assert abs(float(fit.neutral[:, 2].min())) < 1e-6  # feet on the floor
+
+
+def test_fit_keeps_a_neutral_identity_with_a_garment_as_it_is():
+    identity = Identity("dressed", BUILD, garments=(Garment("shirt", 0.02),))
+    neutral = get_body(TOPO).neutral_vertices([identity])[0].numpy()
+    fit = fit_anny(neutral, TOPO)
+    # the shirt is outside anny's parameters: the inversion keeps it in the mesh, and the
+    # robust error keeps it from turning the fitted pose much (measured 4.1 mm)
+    assert _canonical_rmse(fit.neutral, neutral) < 0.006
+
+
+def test_fitted_meshes_are_kept_by_their_vertices(posed_identity):
+    mesh, _ = posed_identity
+    assert fit_anny_kept(mesh, TOPO) is fit_anny_kept(mesh.copy(), TOPO)
+
+
+def test_fit_refuses_a_coarse_topology_and_a_wrong_vertex_count():
+    assert can_fit(TOPO) and not can_fit("notoes_collapse5pc")
+    with pytest.raises(ValueError, match="rigid regions"):
+        fit_anny(np.zeros((615, 3), np.float32), "notoes_collapse5pc")
+    with pytest.raises(ValueError, match="12,272 vertices"):
+        fit_anny(np.zeros((100, 3), np.float32), TOPO)
+
+
+def test_depose_by_fit_places_the_fitted_neutral_mesh_where_the_identity_stands(
+    posed_identity,
+):
+    from sst_core.model import PRESETS, ModelConfig
+    from sst_core.residual import BaseResidual
+
+    mesh, neutral = posed_identity
+    faces = get_body(TOPO).faces
+    config = {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": "pose"}
+    model = BaseResidual(ModelConfig.from_dict(config)).eval()
+    given = torch.as_tensor(mesh)[None]
+    fitted = model.depose(given, faces, fit=True)[0].numpy()
+    plain = model.depose(given, faces)[0].numpy()  # the rotation transfer alone
+    assert _canonical_rmse(fitted, neutral) < 0.003
+    assert _canonical_rmse(plain, neutral) > 3 * _canonical_rmse(fitted, neutral)
+    # it stands where the identity stood: the same canonical frame
+    frame_given = identity_frame(given.double())
+    frame_out = identity_frame(torch.as_tensor(fitted).double()[None])
+    torch.testing.assert_close(frame_out.centre, frame_given.centre, atol=0.03, rtol=0)
