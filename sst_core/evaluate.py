@@ -226,6 +226,7 @@ def evaluate(
     arap: bool = False,
     budget: dict | None = None,
     mirror: bool = False,
+    fit: bool = True,
 ) -> Report:
     """Evaluate methods on a corpus's stored evaluation triplets.
 
@@ -255,6 +256,9 @@ def evaluate(
     mirror : bool
         Run every network on the mirror images too and average the two answers
         (:mod:`sst_core.symmetry`; twice the time), whatever its checkpoint says.
+    fit : bool
+        Models that de-pose identities fit anny to posed identities of its topology
+        (:attr:`sst_core.residual.BaseResidual.fit_anny`); False: the learnt de-poser.
 
     Returns
     -------
@@ -265,11 +269,12 @@ def evaluate(
     corpus = Corpus(corpus)
     device = torch.device(device)
     models = load_methods(corpus, checkpoints, copy_floor, device, arap)
-    if mirror:  # the networks; other methods (the ARAP fit) have no mirror average
-        for seeds in models.values():
-            for model in seeds:
-                if isinstance(model, torch.nn.Module):
-                    model.mirror_average = True
+    for seeds in models.values():  # the networks; copying and the ARAP fit have neither
+        for model in seeds:
+            if mirror and isinstance(model, torch.nn.Module):
+                model.mirror_average = True
+            if hasattr(model, "fit_anny"):
+                model.fit_anny = fit
     if arap:
         from sst_core.arap import ArapMethod
 

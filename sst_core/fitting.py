@@ -97,9 +97,10 @@ class _Rig:
                 regions.append(rows)
         self.regions = regions
         self.rigid = torch.cat(regions)  # (R,)
-        # each bone's vertices weighted by the square of their weight: its rigid fit
         dense = torch.zeros(len(self.weights), self.n_bones)
         dense.scatter_add_(1, self.indices, self.weights)
+        self.dense_weights = dense  # (V, J): a matrix product blends faster than a gather
+        # each bone's vertices weighted by the square of their weight: its rigid fit
         self.bone_weights = dense**2  # (V, J)
 
     def coefficients(self, phenotype: torch.Tensor, local: bool = False) -> torch.Tensor:
@@ -158,9 +159,8 @@ class _Rig:
         deltas[..., :3, :3] = rotations
         deltas[:, 0, :3, 3] = root
         transforms, _ = kinematics.forward_kinematic(self.chain, bone_poses, deltas, "world-orient")
-        blend = (
-            self.weights[rows][None, :, :, None, None] * transforms[:, self.indices[rows]]
-        ).sum(2)  # (B, R, 4, 4)
+        weights = self.dense_weights[rows]  # (R, J)
+        blend = (weights @ transforms.reshape(b, self.n_bones, 16)).reshape(b, -1, 4, 4)
         posed = (blend[..., :3, :3] @ rest[..., None])[..., 0] + blend[..., :3, 3]
         return posed, blend
 

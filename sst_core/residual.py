@@ -82,6 +82,7 @@ DEPOSE_FROM_M, DEPOSE_FULL_M = 0.06, 0.09
 # a posed identity of anny's topology that anny fits to within this (RMS) is de-posed by
 # the fit (:mod:`sst_core.fitting`); one fitted worse goes to the learnt de-poser
 FIT_MAX_RMS_M = 0.02
+FIT_QUANTUM_M = 1e-5  # a fitted mesh's canonical vertices are rounded to this first
 DEPOSED_CACHE = 128  # de-posed poses kept by BaseResidual.deposed_pose (300 KB each here)
 # a pose is found again among them where its canonical vertices (_pose_signature) are
 # all this close to a kept one's; the first SIGNATURE_VERTICES are compared first
@@ -261,6 +262,11 @@ class BaseResidual(Generator):
         # run the mirror images too and average (sst_core.transfer.prepare_identity);
         # set from the checkpoint by sst_core.checkpoint.load_checkpoint
         self.mirror_average = False
+        # at inference, de-pose a posed identity of anny's 12,272-vertex topology by
+        # fitting anny to it (sst_core.fitting, sst_core.transfer.prepare_identity);
+        # False: the learnt de-poser, milliseconds against seconds. Training never fits,
+        # and the base's poses are not fitted (docs/training/README.md, *Fitting anny*)
+        self.fit_anny = True
 
     def attach_deposer(self, deposer: "BaseResidual | None") -> None:
         """Use ``deposer`` in :meth:`depose` (None: the rotation transfer alone).
@@ -473,9 +479,10 @@ class BaseResidual(Generator):
         a millimetre or two of the true neutral mesh on the corpus's posed unseen
         identities, against about 10 for the learnt de-poser), where the fit comes within
         :data:`FIT_MAX_RMS_M` of the mesh; the rest go on as above. It takes seconds a
-        mesh, so inference asks for it (:func:`sst_core.transfer.prepare_identity`, once
-        per identity) and training does not: its posed identities come with their true
-        neutral meshes, which the fit stands for.
+        mesh, so inference asks for it where :attr:`fit_anny` says so, once per identity
+        (:func:`sst_core.transfer.prepare_identity`), and training does not. The base's
+        poses are not fitted: the shipped network, trained on the de-poser's poses,
+        reads fitted ones worse on keyframed motions (``docs/training/README.md``).
         """
         faces = torch.as_tensor(faces, dtype=torch.int64)
         reference = self.reference_for(faces.cpu().numpy(), identity.shape[1])
@@ -504,7 +511,12 @@ class BaseResidual(Generator):
 
             fitted = []
             for row in posed.tolist() if can_fit(topology) else []:
-                result = fit_anny_kept(given[row].float().numpy(), topology)
+                # fitted in the mesh's canonical frame, rounded to FIT_QUANTUM_M: the same
+                # mesh moved or turned gives the same bytes, so the same fit (kept once)
+                frame = Frame(given_frame.rotation[[row]], given_frame.centre[[row]])
+                canonical = frame.to_canonical(given[[row]])[0].numpy()
+                canonical = np.round(canonical / FIT_QUANTUM_M) * FIT_QUANTUM_M
+                result = fit_anny_kept(canonical.astype(np.float32), topology)
                 if result.rms_m <= FIT_MAX_RMS_M:
                     mesh = torch.as_tensor(result.neutral, dtype=given.dtype)[None]
                     deposed[row] = onto_given(mesh, [row])[0]

@@ -36,6 +36,7 @@ def transfer_files(
     y_up: bool = False,
     progress: bool = True,
     mirror: bool = False,
+    fit: bool = True,
 ) -> list:
     """Write one transferred mesh per input frame, under the same file name.
 
@@ -64,6 +65,10 @@ def transfer_files(
         Also run the mirror images of the identity and of each frame and average the
         two answers (:mod:`sst_core.symmetry`; twice the time), whatever the
         checkpoint says.
+    fit : bool
+        De-pose a posed identity by fitting anny, where the model de-poses and the
+        meshes are of anny's 12,272-vertex topology (seconds, once); False: the learnt
+        de-poser (:attr:`sst_core.residual.BaseResidual.fit_anny`).
 
     Returns
     -------
@@ -73,6 +78,8 @@ def transfer_files(
     model = load_checkpoint(checkpoint) if checkpoint is not None else load_pretrained()
     if mirror:
         model.mirror_average = True
+    if hasattr(model, "fit_anny"):
+        model.fit_anny = fit
     if device is not None:
         model = model.to(device)
     ident = read_mesh(identity, y_up=y_up)

@@ -120,7 +120,7 @@ def prepare_identity(
     faces_t = _faces_for(model, faces, identity.device)
     given = identity
     if getattr(model, "reads_base", False) and not neutral:
-        identity = model.depose(identity, faces_t, fit=True)
+        identity = model.depose(identity, faces_t, fit=getattr(model, "fit_anny", False))
         given, neutral = identity, True  # the mirror image is the de-posed one's
     frame = identity_frame(identity)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)

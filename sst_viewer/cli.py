@@ -92,6 +92,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=_positive(int), default=8)
     p.add_argument("--mirror", action="store_true", help="models average each answer with "
                    "their mirror image's (twice the time; not with --explore)")
+    p.add_argument("--no-fit", action="store_true", help="models de-pose a posed identity "
+                   "with their learnt de-poser instead of fitting anny to it (milliseconds "
+                   "instead of seconds, less accurate)")
     g = p.add_argument_group("live shape exploration (--explore; each option below implies it)")
     g.add_argument("--explore", action="store_true", help="the identity is an anny body: a "
                    "slider per phenotype parameter, garment, source body and motion keys; "
@@ -165,6 +168,8 @@ def _main(argv) -> int:
         methods = [MethodSpec(DEFAULT_NAME)]  # the shipped model
     if args.mirror:
         methods = [dataclasses.replace(m, mirror=True) for m in methods]
+    if args.no_fit:
+        methods = [dataclasses.replace(m, fit=False) for m in methods]
     methods += [MethodSpec.parse(m, "folder") for m in args.output]
     app.open_viewer(
         args.identity,

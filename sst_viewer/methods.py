@@ -34,12 +34,17 @@ class MethodSpec:
     mirror : bool
         For a model: average each answer with its mirror image's
         (:mod:`sst_core.symmetry`; ``sst-view --mirror``), whatever its checkpoint says.
+    fit : bool
+        For a model that de-poses: fit anny to a posed identity of its topology
+        (:attr:`sst_core.residual.BaseResidual.fit_anny`); False (``sst-view --no-fit``):
+        the learnt de-poser, faster and less accurate.
     """
 
     name: str
     checkpoint: Path | None = None
     folder: Path | None = None
     mirror: bool = False
+    fit: bool = True
 
     @staticmethod
     def parse(text: str, kind: str) -> "MethodSpec":
@@ -86,8 +91,13 @@ def method_track(
         model = load_model(spec.checkpoint)
         if spec.mirror:
             model.mirror_average = True
-        # the mirror average is another output of the same weights: another cache
+        fits = getattr(model, "fit_anny", False) and spec.fit
+        if hasattr(model, "fit_anny"):
+            model.fit_anny = fits
+        # the mirror average and the fitted de-posing are other outputs of the same
+        # weights: other caches
         fingerprint = model.checkpoint.sha256 + (":mirror" if spec.mirror else "")
+        fingerprint += ":fit" if fits else ""
         cache = FrameCache(cache_dir, inputs.identity, inputs.faces, fingerprint)
         verts = model_frames(model, inputs.identity, inputs.faces, inputs.poses,
                              batch_size=batch_size, cache=cache, name=spec.name)

@@ -94,3 +94,44 @@ def test_depose_by_fit_places_the_fitted_neutral_mesh_where_the_identity_stands(
     frame_given = identity_frame(given.double())
     frame_out = identity_frame(torch.as_tensor(fitted).double()[None])
     torch.testing.assert_close(frame_out.centre, frame_given.centre, atol=0.03, rtol=0)
+
+
+def test_the_tools_fit_by_default_and_not_with_no_fit(tiny_corpus, tmp_path, monkeypatch):
+    """``sst-transfer`` and ``sst-eval`` tell the model whether to fit (``--no-fit``)."""
+    from sst_core.checkpoint import save_checkpoint
+    from sst_core.corpus import Corpus
+    from sst_core.evaluate import evaluate
+    from sst_core.io import write_mesh
+    from sst_core.model import PRESETS, ModelConfig
+    from sst_core.residual import BaseResidual
+    from sst_core.sequence import transfer_files
+
+    corpus = Corpus(tiny_corpus)
+    config = {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": "pose"}
+    model = BaseResidual(ModelConfig.from_dict(config))
+    save_checkpoint(tmp_path / "model.pt", {
+        "method": "sst_residual", "model_config": model.config.to_dict(),
+        "topology": corpus.config.topology, "n_vertices": corpus.n_vertices,
+        "generator": model.state_dict(),
+    })  # fmt: skip
+    asked = []
+    depose = BaseResidual.depose
+
+    def recording(self, identity, faces, ramp=True, fit=False):
+        if ramp:  # an identity, not a pose of the base
+            asked.append(fit)
+        return depose(self, identity, faces, ramp=ramp, fit=fit)
+
+    monkeypatch.setattr(BaseResidual, "depose", recording)
+    t = corpus.eval_triplets("val_posed_identity", 1)
+    (tmp_path / "seq").mkdir()
+    write_mesh(tmp_path / "identity.ply", t.identity[0].numpy(), corpus.faces)
+    write_mesh(tmp_path / "seq" / "f0.ply", t.pose[0].numpy(), corpus.faces)
+    for fit in (True, False):
+        out = tmp_path / f"out_{fit}"
+        transfer_files(tmp_path / "identity.ply", tmp_path / "seq", out,
+                       checkpoint=tmp_path / "model.pt", progress=False, fit=fit)  # fmt: skip
+        evaluate(tiny_corpus, {"m": str(tmp_path / "model.pt")}, copy_floor=False,
+                 splits=["val_posed_identity"], progress=False, fit=fit)  # fmt: skip
+        assert set(asked) == {fit}, asked
+        asked.clear()

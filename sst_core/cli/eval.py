@@ -43,6 +43,12 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="average each network's answer with its mirror image's (2x the time)",
     )
+    p.add_argument(
+        "--no-fit",
+        action="store_true",
+        help="de-pose a posed identity with the learnt de-poser instead of fitting anny to "
+        "it (milliseconds instead of seconds; less accurate)",
+    )
     return p
 
 
@@ -69,7 +75,7 @@ def _main(argv) -> int:
     report = evaluate(
         args.corpus, checkpoints, copy_floor=args.copy_floor, splits=args.splits,
         batch_size=args.batch, device=args.device, arap=args.arap, budget=budget,
-        mirror=args.mirror,
+        mirror=args.mirror, fit=not args.no_fit,
     )  # fmt: skip
     for path in write_report(report, args.out, force=args.force):
         print(f"wrote {path}")

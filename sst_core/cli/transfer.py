@@ -25,6 +25,12 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="average each frame's answer with its mirror image's (2x the time)",
     )
+    p.add_argument(
+        "--no-fit",
+        action="store_true",
+        help="de-pose a posed identity with the learnt de-poser instead of fitting anny to "
+        "it (milliseconds instead of seconds; less accurate)",
+    )
     return p
 
 
@@ -35,7 +41,7 @@ def _main(argv) -> int:
     written = transfer_files(
         args.identity, args.seq_dir, args.out, checkpoint=args.checkpoint,
         batch_size=args.batch, device=args.device, force=args.force, y_up=args.y_up,
-        mirror=args.mirror,
+        mirror=args.mirror, fit=not args.no_fit,
     )  # fmt: skip
     print(f"wrote {len(written)} frames to {args.out}")
     return 0
