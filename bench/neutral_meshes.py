@@ -253,16 +253,17 @@ def posed_identities(corpus, model, count: int) -> None:
     gt = t.gt.double().numpy()
     print(f"\nval_posed_identity, {len(gt)} triplets: RMSE mm (mean error's RMS per axis)")
     for name, mesh in (
-        ("as given (de-posed by the model)", given),
+        ("as given (de-posed by the model)", given),  # by fitting anny: model.fit_anny
         ("given as its true neutral mesh", swapped),
     ):
         print(f"  identity {name:<33} {summary(mesh, gt)}   centred "
               f"{1e3 * rmse_centred(mesh, gt).mean():.1f}")  # fmt: skip
-    deposed = model.depose(t.identity, corpus.faces)
+    deposed = model.depose(t.identity, corpus.faces)  # the learnt de-poser: no fit
     distance = 1e3 * rmse_canonical(deposed, truth).mean()
     a, b = deposed.double().numpy(), truth.double().numpy()  # heights: the vertical is kept
     height = 1e3 * np.sqrt(((np.ptp(a[..., 2], axis=1) - np.ptp(b[..., 2], axis=1)) ** 2).mean())
-    print(f"  de-posed identity against its true neutral mesh: {distance:.1f} mm RMSE, "
+    print(f"  identity de-posed by the learnt de-poser against its true neutral mesh: "
+          f"{distance:.1f} mm RMSE, "
           f"height off by {height:.1f} mm RMS")  # fmt: skip
 
 
