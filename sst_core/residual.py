@@ -505,8 +505,10 @@ class BaseResidual(Generator):
         else:
             weight = torch.ones(len(given), dtype=given.dtype)
         posed = torch.nonzero(weight > 0)[:, 0]
-        topology = anny_topology(faces_digest(faces.cpu().numpy()), identity.shape[1])
-        if fit and topology is not None and len(posed):
+        topology = None
+        if fit and len(posed):
+            topology = anny_topology(faces_digest(faces.cpu().numpy()), identity.shape[1])
+        if topology is not None:
             from sst_core.fitting import can_fit, fit_anny_kept  # it builds anny: lazily
 
             fitted = []
