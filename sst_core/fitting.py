@@ -234,7 +234,7 @@ def _initial_pose(rig: _Rig, mesh: torch.Tensor, coefficients: torch.Tensor) -> 
 
 
 def fit_anny(
-    mesh: np.ndarray, topology: str, build_iterations: int = 100, pose_iterations: int = 150
+    mesh: np.ndarray, topology: str, build_iterations: int = 100, pose_iterations: int = 400
 ) -> AnnyFit:
     """Fit anny to one posed mesh of its ``topology`` ``(V, 3)``; see the module docstring."""
     rig = _rig(topology)
