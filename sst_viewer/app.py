@@ -8,6 +8,7 @@ figure and a turntable instead.
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import textwrap
 from pathlib import Path
@@ -283,13 +284,12 @@ def run_demo(
 
     paths = ensure_demo()
     outputs = Outputs()
-    if not backend.has_display():
+    if not (backend.has_display() and backend.display_answers()):
         out_dir = Path(out_dir)
         figure, turntable = out_dir / "figure.png", out_dir / "turntable.mp4"
-        print(
-            f"sst-view: no display (DISPLAY is not set); writing {figure} and {turntable}",
-            file=sys.stderr,
-        )
+        why = ("no display (DISPLAY is not set)" if not backend.has_display() else
+               f"display {os.environ.get('DISPLAY')!r} does not answer")
+        print(f"sst-view: {why}; writing {figure} and {turntable}", file=sys.stderr)
         keep = [p for p in (figure, turntable) if p.exists() and not force]
         for p in keep:
             print(f"sst-view: kept existing {p} (pass --force to rewrite it)", file=sys.stderr)

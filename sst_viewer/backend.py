@@ -9,6 +9,9 @@ render window is made.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
 import os
 
 
@@ -19,6 +22,34 @@ class NoDisplayError(RuntimeError):
 def has_display() -> bool:
     """Whether an X (or Wayland) display is set for this process."""
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+@functools.lru_cache(maxsize=8)
+def _x_answers(display: str) -> bool:
+    library = ctypes.util.find_library("X11")
+    if library is None:
+        return True  # nothing to ask with; let VTK try
+    x11 = ctypes.CDLL(library)
+    x11.XOpenDisplay.restype = ctypes.c_void_p
+    x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
+    x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    connection = x11.XOpenDisplay(display.encode())
+    if not connection:
+        return False
+    x11.XCloseDisplay(connection)
+    return True
+
+
+def display_answers() -> bool:
+    """Whether the X server named by ``DISPLAY`` takes a client (true under Wayland alone).
+
+    VTK given a ``DISPLAY`` whose server is gone only warns "bad X server connection",
+    opens no window and returns as if the user had closed it.
+    """
+    display = os.environ.get("DISPLAY")
+    if not display:
+        return bool(os.environ.get("WAYLAND_DISPLAY"))
+    return _x_answers(display)
 
 
 def prepare(off_screen: bool, force: bool = False) -> None:
@@ -35,13 +66,17 @@ def prepare(off_screen: bool, force: bool = False) -> None:
     Raises
     ------
     NoDisplayError
-        If a window is asked for and there is no display.
+        If a window is asked for and there is no display, or its X server does not answer.
     """
     if off_screen and force:
         os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkEGLRenderWindow"
         return
-    if has_display():
+    if has_display() and display_answers():
         return
     if not off_screen:
+        if has_display():
+            raise NoDisplayError(
+                f"cannot open display {os.environ.get('DISPLAY')!r} (is its X server "
+                "running?); use --offscreen")
         raise NoDisplayError("no display (DISPLAY is not set); use --offscreen")
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")

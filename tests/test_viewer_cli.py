@@ -4,6 +4,7 @@ The model is a real, untrained, tiny checkpoint written here (``tiny_checkpoint`
 viewer only needs *a* model to run the pipeline end to end.
 """
 
+import os
 import subprocess
 import sys
 
@@ -107,11 +108,28 @@ def test_offscreen_flag_forces_egl_even_with_a_display(monkeypatch):
     from sst_viewer import backend
 
     monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(backend, "display_answers", lambda: True)
     monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW", raising=False)
     backend.prepare(off_screen=True)
-    assert "VTK_DEFAULT_OPENGL_WINDOW" not in __import__("os").environ
+    assert "VTK_DEFAULT_OPENGL_WINDOW" not in os.environ
     backend.prepare(off_screen=True, force=True)
-    assert __import__("os").environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkEGLRenderWindow"
+    assert os.environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkEGLRenderWindow"
+
+
+def test_display_that_does_not_answer(capsys, base, monkeypatch, tmp_path):
+    # a DISPLAY whose X server is gone: VTK alone only warns and returns 0 with no window
+    from sst_viewer import backend
+
+    monkeypatch.setenv("DISPLAY", ":987")
+    monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW", raising=False)
+    assert not backend.display_answers()
+    message = _error(capsys, base)
+    assert "':987'" in message and "--offscreen" in message
+    # off-screen work goes on through EGL
+    figure = tmp_path / "f.png"
+    assert main([*base, "--out", str(figure), "--frames", "0"]) == 0
+    assert figure.stat().st_size > 0
+    assert os.environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkEGLRenderWindow"
 
 
 def test_bad_checkpoint(capsys, base, tmp_path):

@@ -30,18 +30,48 @@ def _need(binary):
         pytest.skip(f"{binary} is not installed (apt-get install xvfb xdotool)")
 
 
-@pytest.fixture
-def xvfb():
-    _need("Xvfb")
-    _need("xdotool")
+SCREEN = "800x500"
+
+
+def _start_server():
+    """Start one ``Xvfb`` on a free display; returns ``(server, display)``."""
     read, write = os.pipe()
     server = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write), "-screen", "0", "800x500x24", "-nolisten", "tcp"],
+        ["Xvfb", "-displayfd", str(write), "-screen", "0", f"{SCREEN}x24", "-nolisten", "tcp"],
         pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     os.close(write)
     with os.fdopen(read) as f:
-        display = f":{f.readline().strip()}"
+        return server, f":{f.readline().strip()}"
+
+
+def _answers(display):
+    """Whether the X server on ``display`` is ours (its screen size) and takes clients."""
+    try:
+        done = _xdotool(display, "getdisplaygeometry")
+    except subprocess.TimeoutExpired:
+        return False
+    return done.returncode == 0 and done.stdout.split() == SCREEN.split("x")
+
+
+@pytest.fixture
+def xvfb():
+    # A server that has written its display number may not take clients yet, and a display
+    # may be taken by another server the lock files do not show (a CI run once saw
+    # "bad X server connection"): wait until ours answers, else start another.
+    _need("Xvfb")
+    _need("xdotool")
+    for _ in range(3):
+        server, display = _start_server()
+        end = time.monotonic() + 20
+        while server.poll() is None and time.monotonic() < end and not _answers(display):
+            time.sleep(0.2)
+        if server.poll() is None and _answers(display):
+            break
+        server.kill()
+        server.wait(timeout=10)
+    else:
+        pytest.fail("Xvfb started three times without taking clients")
     yield display
     server.terminate()
     server.wait(timeout=10)
