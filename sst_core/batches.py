@@ -55,7 +55,11 @@ class WholeBatch:
 
 
 def whole_inputs(triplets: Triplets, faces=None, base=None, depose=None) -> WholeBatch:
-    """The canonical frames, normals, de-posed identities and base of :func:`make_batch`."""
+    """The canonical frames, normals, de-posed identities and base of :func:`make_batch`.
+
+    Where ``triplets.pose_rest`` is given, the base reads its rotations from it (the
+    poses' own neutral meshes) rather than de-posing the poses.
+    """
     given = triplets.identity
     posed = torch.as_tensor(triplets.identity_motion >= 0)
     if depose is not None and bool(posed.any()):
@@ -65,7 +69,10 @@ def whole_inputs(triplets: Triplets, faces=None, base=None, depose=None) -> Whol
     identity = canonical_inputs(given, id_frame, faces)
     frame = pose_frame(triplets.pose, identity[..., :3])
     pose = canonical_inputs(triplets.pose, frame, faces)
-    if base is not None:
+    if base is not None and triplets.pose_rest is not None:
+        rest = identity_frame(triplets.pose_rest).to_canonical(triplets.pose_rest)
+        pose = base(pose, identity[..., :3], faces, rest=rest)
+    elif base is not None:
         pose = base(pose, identity[..., :3], faces)
     return WholeBatch(pose, identity, frame.to_canonical(triplets.gt))
 

@@ -92,6 +92,9 @@ class Triplets:
     identity_motion, identity_frame : np.ndarray
         The motion and frame the identity mesh is posed in, ``-1`` for the neutral pose,
         ``(B,)``.
+    pose_rest : torch.Tensor or None
+        The source identity in the neutral pose, ``(B, V, 3)``, where a trainer gives it
+        (the base of a ``"fitted"`` model reads it, :meth:`sst_core.residual.BaseResidual.with_base`).
     """
 
     pose: torch.Tensor  # (B, V, 3)
@@ -103,6 +106,7 @@ class Triplets:
     frame: np.ndarray  # (B,)
     identity_motion: np.ndarray  # (B,)
     identity_frame: np.ndarray  # (B,)
+    pose_rest: torch.Tensor | None = None  # (B, V, 3)
 
 
 def all_identities(config: CorpusConfig) -> list:

@@ -102,6 +102,7 @@ class _Rig:
         self.dense_weights = dense  # (V, J): a matrix product blends faster than a gather
         # each bone's vertices weighted by the square of their weight: its rigid fit
         self.bone_weights = dense**2  # (V, J)
+        self._cut: dict = {}  # rows -> (template, blend shapes): see _rows
 
     def coefficients(self, phenotype: torch.Tensor, local: bool = False) -> torch.Tensor:
         """Blend-shape coefficients of phenotypes ``(B, 6)``.
@@ -133,15 +134,29 @@ class _Rig:
 
         ``coefficients`` are the phenotype's alone (:meth:`coefficients`).
         """
-        n = self.n_phenotype
-        template, shapes = self.model.template_vertices, self.model.blendshapes[:n]
-        if rows is not None:
-            template, shapes = template[rows], shapes[:, rows]
-        vertices = template[None] + torch.einsum("cpd,bc->bpd", shapes, coefficients)
+        template, shapes = self._rows(rows)
+        b = coefficients.shape[0]
+        vertices = template + (coefficients.to(shapes.dtype) @ shapes).reshape(b, -1, 3)
         heads = self.model.template_bone_heads[None] + torch.einsum(
-            "cjd,bc->bjd", self.model.bone_heads_blendshapes[:n], coefficients
+            "cjd,bc->bjd", self.model.bone_heads_blendshapes[: self.n_phenotype], coefficients
         )
         return vertices.float(), heads.float()
+
+    def _rows(self, rows) -> tuple:
+        """The template ``(1, R, 3)`` and phenotype blend shapes ``(C, 3R)`` of ``rows``.
+
+        Cut once per set of rows (a fit evaluates the same rows hundreds of times).
+        """
+        key = None if rows is None else rows.numpy().tobytes()
+        if key not in self._cut:
+            template = self.model.template_vertices
+            shapes = self.model.blendshapes[: self.n_phenotype]
+            if rows is not None:
+                template, shapes = template[rows], shapes[:, rows]
+            if len(self._cut) >= 4:
+                self._cut.pop(next(iter(self._cut)))
+            self._cut[key] = (template[None], shapes.reshape(len(shapes), -1).contiguous())
+        return self._cut[key]
 
     def skin(self, coefficients, rotations, root, rows) -> tuple:
         """Posed vertices of ``rows`` and their blended transforms ``(B, R, 4, 4)``.

@@ -20,8 +20,10 @@ AdaIN residual blocks conditioned per vertex on the identity) with two changes:
   rotations are read from is ``ModelConfig.base_rotations``: from the identity's
   1-rings to the pose's (``"identity"``), or from the posed body's own 1-rings, de-posed
   into the reference's neutral pose, to the pose's (``"pose"``), or from that de-posed
-  pose corrected by the de-posing network (``"learnt"``, :meth:`BaseResidual.attach_deposer`).
-  The last two are the pose's rotations without the two builds' difference in them (a
+  pose corrected by the de-posing network (``"learnt"``, :meth:`BaseResidual.attach_deposer`),
+  or from the posed body's own neutral mesh (``"fitted"``: the corpus's in training, anny
+  fitted to the pose at inference, :meth:`BaseResidual._depose_poses`).
+  The last three are the pose's rotations without the two builds' difference in them (a
   belly, a garment on the identity), which turned the first: with the corpus's own
   neutral meshes in their place the base would be at 10.5 mm centred instead of 23.2,
   and the de-posed pose gets part of the way there (``bench/bench_base.py``), the
@@ -70,7 +72,7 @@ from sst_core.metrics import rmse
 from sst_core.model import Generator, ModelConfig
 
 CODE = 128  # width of the identity's pooled code and of the placement MLP
-BASE_ROTATIONS = ("identity", "pose", "learnt")  # where the base reads its rotations from
+BASE_ROTATIONS = ("identity", "pose", "learnt", "fitted")  # where the base reads its rotations
 BASE_CHANNELS = 21  # per vertex: pose xyz + normal, base xyz + normal, 1-ring rotation
 # per length of ModelConfig.context: the 1-ring rotation (9) and pose - base (3), averaged
 CONTEXT_CHANNELS = 12
@@ -291,7 +293,9 @@ class BaseResidual(Generator):
         return self._transfers[key]
 
     @torch.no_grad()
-    def with_base(self, pose: torch.Tensor, identity: torch.Tensor, faces) -> torch.Tensor:
+    def with_base(
+        self, pose: torch.Tensor, identity: torch.Tensor, faces, rest=None
+    ) -> torch.Tensor:
         """Append the base to canonical pose inputs.
 
         Parameters
@@ -302,6 +306,10 @@ class BaseResidual(Generator):
             The canonical identity's coordinates, ``(B, V, 3)`` or ``(1, V, 3)``.
         faces : torch.Tensor
             ``(F, 3)`` int64.
+        rest : array-like, optional
+            The posed bodies' own meshes in the neutral pose, each in its canonical frame,
+            ``(B, V, 3)``: what the base reads its rotations from, in place of
+            :meth:`deposed_pose`'s (training a ``"fitted"`` model reads the corpus's).
 
         Returns
         -------
@@ -314,7 +322,10 @@ class BaseResidual(Generator):
         transfer = self.transfer_for(faces, pose.shape[1])
         ident = identity.detach().cpu().double().numpy()
         posed = pose[..., :3].cpu().double().numpy()  # (B, V, 3)
-        rest = None if self.config.base_rotations == "identity" else self.deposed_pose(posed, faces)
+        if rest is not None:
+            rest = torch.as_tensor(rest).detach().cpu().double().numpy()
+        elif self.config.base_rotations != "identity":
+            rest = self.deposed_pose(posed, faces)
         base, rot = transfer(ident, posed, rotations=True, rest=rest)
         base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
         rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
@@ -417,16 +428,73 @@ class BaseResidual(Generator):
         which keeps the body's lengths better: ``docs/training/README.md``), taken into
         its own canonical frame, the frame the identity is read in; ``depose`` runs the
         same rotation transfer itself, so ``ref`` and ``transfer`` serve ``"pose"`` only.
+
+        ``"fitted"``: by fitting anny to each pose (:func:`sst_core.fitting.fit_anny`, on
+        the pose's own canonical vertices rounded to :data:`FIT_QUANTUM_M`, so a pose
+        moved or turned gives the same mesh), where :attr:`fit_anny` is set, the topology
+        is one of anny's that can be fitted and the fit comes within
+        :data:`FIT_MAX_RMS_M`; the rest as ``"learnt"``. Such a model was trained on the
+        corpus's true neutral meshes of its poses (:meth:`with_base`'s ``rest``), for
+        which the fit stands in: within a millimetre or two on bodies without garments.
         """
-        if self.config.base_rotations != "learnt":
+        mode = self.config.base_rotations
+        if mode not in ("learnt", "fitted"):
             return transfer(pose, np.broadcast_to(ref, pose.shape))
         if self.deposer is None:
             raise ValueError(
-                "base_rotations 'learnt' de-poses the pose by a de-poser: none is attached"
+                f"base_rotations {mode!r} de-poses the pose by a de-poser: none is attached"
             )
-        pose = torch.as_tensor(pose, dtype=torch.float32)
-        mesh = self.depose(pose, torch.as_tensor(faces), ramp=False)
-        return identity_frame(mesh).to_canonical(mesh).double().numpy()
+        out = np.empty(pose.shape, dtype=np.float64)
+        rest = list(range(len(pose)))
+        if mode == "fitted" and self.fit_anny:
+            rest = self._fit_poses(pose, faces, out)
+        if rest:
+            given = torch.as_tensor(pose[rest], dtype=torch.float32)
+            mesh = self.depose(given, torch.as_tensor(faces), ramp=False)
+            out[rest] = identity_frame(mesh).to_canonical(mesh).double().numpy()
+        return out
+
+    def _fit_poses(self, pose: np.ndarray, faces, out: np.ndarray) -> list:
+        """Fit anny to the poses ``(B, V, 3)`` into ``out``; the rows it could not fit."""
+        topology = anny_topology(faces_digest(faces), pose.shape[1])
+        if topology is None:
+            return list(range(len(pose)))
+        from sst_core.fitting import can_fit, fit_anny  # it builds anny: lazily
+
+        if not can_fit(topology):
+            return list(range(len(pose)))
+        left = []
+        for row, mesh in enumerate(pose):
+            canonical = _pose_signature(mesh.astype(np.float64)).astype(np.float64)
+            canonical = np.round(canonical / FIT_QUANTUM_M) * FIT_QUANTUM_M
+            result = fit_anny(canonical.astype(np.float32), topology)
+            if result.rms_m > FIT_MAX_RMS_M:
+                left.append(row)
+                continue
+            neutral = torch.as_tensor(result.neutral, dtype=torch.float64)[None]
+            out[row] = identity_frame(neutral).to_canonical(neutral)[0].numpy()
+        return left
+
+    def keep_deposed(self, pose, rest) -> None:
+        """Keep ``rest`` ``(B, V, 3)`` as the de-posed meshes of ``pose`` ``(B, V, 3)``.
+
+        :meth:`deposed_pose` then answers them for these poses, wherever they stand,
+        without de-posing: a trainer validating a ``"fitted"`` model gives the corpus's
+        true neutral meshes, which it was trained on, in place of seconds-long fits.
+        """
+        pose = torch.as_tensor(pose).detach().cpu().double().numpy()
+        rest = torch.as_tensor(rest).detach().cpu().double()
+        rest = identity_frame(rest).to_canonical(rest).numpy()
+        with self._deposed_lock:
+            for p, r in zip(pose, rest):
+                signature = _pose_signature(p)
+                key = self._kept_pose(signature)
+                if key is None:
+                    key = next(self._deposed_keys)
+                self._deposed[key] = (signature, r)
+                self._deposed.move_to_end(key)
+            while len(self._deposed) > DEPOSED_CACHE:
+                self._deposed.popitem(last=False)
 
     def _kept_pose(self, signature: np.ndarray) -> int | None:
         """The key of the kept de-posed pose with this :func:`_pose_signature`, or None."""

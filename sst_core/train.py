@@ -142,8 +142,10 @@ class TrainConfig:
         Feed vertex normals to the network (:attr:`sst_core.model.ModelConfig.normals`).
     base_rotations : str
         Where a base-reading model's base reads its rotations
-        (:attr:`sst_core.model.ModelConfig.base_rotations`): ``identity``, ``pose`` or
-        ``learnt`` (which needs ``deposer``).
+        (:attr:`sst_core.model.ModelConfig.base_rotations`): ``identity``, ``pose``,
+        ``learnt`` (which needs ``deposer``) or ``fitted`` (the same; in training the base
+        reads each pose's true neutral mesh from the corpus, which anny's fit stands in
+        for at inference).
     context : tuple of float
         Lengths in metres, ascending, over which a base-reading model also reads each
         vertex's neighbourhood (:attr:`sst_core.model.ModelConfig.context`); empty: none.
@@ -277,10 +279,11 @@ class TrainConfig:
             raise InputError(cli_flag("context"), problem)
         if self.depose_from != "identity" and self.task != "depose":
             raise InputError(cli_flag("depose_from"), "serves --task depose only")
-        if self.base_rotations == "learnt" and not (self.deposer and self.depose):
+        if self.base_rotations in ("learnt", "fitted") and not (self.deposer and self.depose):
             raise InputError(
                 cli_flag("base_rotations"),
-                "'learnt' de-poses the pose by a de-poser: give --depose --deposer",
+                f"'{self.base_rotations}' de-poses the pose by a de-poser where it cannot be "
+                "fitted: give --depose --deposer",
             )
         for name, value in dataclasses.asdict(self.weights).items():
             if value < 0:
@@ -573,6 +576,10 @@ class Trainer:
             depose = functools.partial(depose, ramp=False)  # as a learnt base de-poses
         if depose is not None and cfg.identity_poses and cfg.task == "transfer":
             triplets, depose = self.kept_deposed(triplets), None  # all de-posed now
+        if self.base is not None and self.generator.config.base_rotations == "fitted":
+            # the poses' true neutral meshes, which anny's fit stands in for at inference
+            rest = self.corpus.neutral(triplets.source).to(triplets.pose.dtype)
+            triplets = dataclasses.replace(triplets, pose_rest=rest)
         if cfg.mirror:
             triplets = self.mirrored(triplets)
         return whole_inputs(triplets, self.faces, self.base, depose)
@@ -616,7 +623,9 @@ class Trainer:
         if not len(rows):
             return triplets
         meshes = {}
-        for key in ("pose", "identity", "gt"):
+        for key in ("pose", "identity", "gt", "pose_rest"):
+            if getattr(triplets, key) is None:
+                continue
             mesh = getattr(triplets, key).clone()
             mesh[rows] = mirror(mesh[rows], self._twin)
             meshes[key] = mesh
@@ -684,6 +693,9 @@ class Trainer:
             return report
         for split in SPLITS:
             t = self.corpus.eval_triplets(split, self.config.val_triplets)
+            if self.base is not None and self.generator.config.base_rotations == "fitted":
+                # the true neutral meshes it trains on, not seconds-long fits of each pose
+                self.generator.keep_deposed(t.pose, self.corpus.neutral(t.source))
             preds, _ = predict(self.generator, t, 4, self.device, self.corpus.faces)
             gt, pose = t.gt, t.pose
             report[split] = {
