@@ -93,8 +93,9 @@ class Triplets:
         The motion and frame the identity mesh is posed in, ``-1`` for the neutral pose,
         ``(B,)``.
     pose_rest : torch.Tensor or None
-        The source identity in the neutral pose, ``(B, V, 3)``, where a trainer gives it
-        (the base of a ``"fitted"`` model reads it, :meth:`sst_core.residual.BaseResidual.with_base`).
+        The source identity in the neutral pose, ``(B, V, 3)``, where a trainer gives it:
+        the base of a ``"fitted"`` model reads it
+        (:meth:`sst_core.residual.BaseResidual.with_base`).
     """
 
     pose: torch.Tensor  # (B, V, 3)

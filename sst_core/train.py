@@ -282,8 +282,9 @@ class TrainConfig:
         if self.base_rotations in ("learnt", "fitted") and not (self.deposer and self.depose):
             raise InputError(
                 cli_flag("base_rotations"),
-                f"'{self.base_rotations}' de-poses the pose by a de-poser where it cannot be "
-                "fitted: give --depose --deposer",
+                f"'{self.base_rotations}' de-poses the pose by a de-poser"
+                + (" where it cannot be fitted" if self.base_rotations == "fitted" else "")
+                + ": give --depose --deposer",
             )
         for name, value in dataclasses.asdict(self.weights).items():
             if value < 0:

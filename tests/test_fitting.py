@@ -135,3 +135,39 @@ def test_the_tools_fit_by_default_and_not_with_no_fit(tiny_corpus, tmp_path, mon
                  splits=["val_posed_identity"], progress=False, fit=fit)  # fmt: skip
         assert set(asked) == {fit}, asked
         asked.clear()
+
+
+def test_fitted_base_reads_the_pose_fitted_by_anny(posed_identity):
+    """``base_rotations="fitted"``: the base's pose is de-posed by fitting anny to it."""
+    from sst_core.model import PRESETS, ModelConfig
+    from sst_core.residual import BaseResidual
+
+    mesh, neutral = posed_identity
+    faces = get_body(TOPO).faces
+
+    def model(base_rotations):
+        torch.manual_seed(0)
+        config = {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": base_rotations}
+        out = BaseResidual(ModelConfig.from_dict(config)).eval()
+        torch.manual_seed(1)
+        deposer = {**config, "base_rotations": "pose"}
+        out.attach_deposer(BaseResidual(ModelConfig.from_dict(deposer)))
+        return out
+
+    def canonical(vertices):
+        vertices = torch.as_tensor(vertices).double()[None]
+        return identity_frame(vertices).to_canonical(vertices).numpy()
+
+    fitted = model("fitted").deposed_pose(canonical(mesh), faces)
+    assert _canonical_rmse(fitted[0], neutral) < 0.003
+    learnt = model("learnt").deposed_pose(canonical(mesh), faces)
+    assert _canonical_rmse(learnt[0], neutral) > 3 * _canonical_rmse(fitted[0], neutral)
+    # the same pose moved and turned, fitted afresh, gives the same mesh
+    turn = roma.rotvec_to_rotmat(torch.tensor([0.0, 0.0, -0.8])).numpy()
+    moved = mesh @ turn.T + np.array([-0.4, 2.0, 0.3])
+    again = model("fitted").deposed_pose(canonical(moved)[0][None] @ turn.T, faces)
+    np.testing.assert_allclose(again, fitted, atol=1e-4)
+    # without fitting, the learnt de-poser's answer
+    plain = model("fitted")
+    plain.fit_anny = False
+    np.testing.assert_allclose(plain.deposed_pose(canonical(mesh), faces), learnt, atol=1e-6)

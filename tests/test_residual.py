@@ -742,3 +742,49 @@ def test_context_trains_resumes_and_loads_from_the_command_line(tiny_corpus, tmp
         assert torch.isfinite(run_model(model, t.pose, t.identity, corpus.faces)).all()
     assert train_cli.main(args[:9] + ["4"] + args[10:] + ["--resume"]) == 0
     assert read_checkpoint(out / "last.pt")["step"] == 4
+
+
+def test_fitted_base_trains_on_the_poses_true_neutral_meshes(tiny_corpus, tmp_path, monkeypatch):
+    # base_rotations "fitted": in training the base reads each pose's own neutral mesh
+    # from the corpus (which anny's fit stands in for at inference), not a de-posed pose
+    deposer_run = tmp_path / "deposer"
+    Trainer(_config(tiny_corpus, deposer_run, task="depose", steps=2)).fit(progress=False)
+    config = _config(tiny_corpus, tmp_path / "fitted", depose=True, base_rotations="fitted",
+                     deposer=str(deposer_run / "last.pt"), steps=2, val_every=2,
+                     identity_posed=0.0)  # fmt: skip
+    trainer = Trainer(config)
+    import sst_core.train as train_module
+    from sst_core.frames import canonical_inputs, pose_frame
+
+    seen = []
+    whole_inputs = train_module.whole_inputs
+
+    def spying(triplets, *args):
+        seen.append(triplets)
+        return whole_inputs(triplets, *args)
+
+    monkeypatch.setattr(train_module, "whole_inputs", spying)
+    whole = trainer._draw_whole()
+    corpus, t = trainer.corpus, seen[-1]
+    torch.testing.assert_close(t.pose_rest, corpus.neutral(t.source))
+    # the base channels are those of the rotations from the true neutral meshes
+    rest = identity_frame(t.pose_rest).to_canonical(t.pose_rest)
+    faces = torch.as_tensor(corpus.faces)
+    id_frame = identity_frame(t.identity)
+    identity = id_frame.to_canonical(t.identity)
+    frame = pose_frame(t.pose, identity)
+    pose = canonical_inputs(t.pose, frame, faces)
+    expected = trainer.generator.with_base(pose, identity, faces, rest=rest)
+    torch.testing.assert_close(whole.pose, expected, atol=1e-5, rtol=0)
+    learnt = trainer.generator.with_base(pose, identity, faces)  # de-posed by the de-poser
+    assert float((learnt[..., 6:9] - expected[..., 6:9]).norm(dim=-1).mean()) > 1e-4
+    # validation reads the true neutral meshes too, kept for its poses
+    trainer.fit(progress=False)
+    trainer.close()
+    v = corpus.eval_triplets("val_random_pose", 2)
+    mesh = identity_frame(v.pose).to_canonical(v.pose).double().numpy()
+    kept = trainer.generator.eval().deposed_pose(mesh, corpus.faces)
+    neutral = corpus.neutral(v.source).double()
+    np.testing.assert_allclose(kept, identity_frame(neutral).to_canonical(neutral), atol=1e-6)
+    with pytest.raises(InputError, match="'fitted' de-poses the pose by a de-poser"):
+        _config(tiny_corpus, "unused", depose=True, base_rotations="fitted").check()
