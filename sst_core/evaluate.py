@@ -257,7 +257,8 @@ def evaluate(
         Run every network on the mirror images too and average the two answers
         (:mod:`sst_core.symmetry`; twice the time), whatever its checkpoint says.
     fit : bool
-        Models that de-pose identities fit anny to posed identities of its topology
+        Models that de-pose identities fit anny to posed identities of its topology, and
+        to every pose where their base reads fitted poses
         (:attr:`sst_core.residual.BaseResidual.fit_anny`); False: the learnt de-poser.
 
     Returns

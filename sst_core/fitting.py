@@ -25,9 +25,10 @@ can do better: fit anny's build and pose to the mesh, then undo the fitted skinn
 On the corpus's posed unseen identities (no garments) the result is within a millimetre
 of the true neutral mesh; on posed training bodies it is 0.5 to 0.8 mm without garments
 and a few millimetres with them (``docs/training/README.md``). The fit does not depend on
-where the mesh stands or which way it faces. It takes several seconds per mesh, so it is
-for identities (one per sequence), not for every frame. Only anny's 12,272-vertex topology
-has enough rigid regions for step 1 (:func:`can_fit`).
+where the mesh stands or which way it faces. It takes seconds per mesh: a posed identity
+is fitted once per sequence, and a model whose base reads fitted poses (``base_rotations``
+``"fitted"``) fits every frame, each starting from the fit of the one before (``start``).
+Only anny's 12,272-vertex topology has enough rigid regions for step 1 (:func:`can_fit`).
 """
 
 from __future__ import annotations
@@ -52,6 +53,10 @@ REGIONS_NEEDED = 8
 ROBUST_SCALE_M = 0.01
 FIT_EVERY = 3  # the pose is fitted on every third vertex; the inversion uses all of them
 FITS_KEPT = 16  # fit_anny_kept keeps this many fits, found again by the mesh's bytes
+# a fit that starts from an earlier fit's parameters (a sequence's previous frame) skips
+# the build and the per-bone rigid fits and runs this many squared-error iterations, then
+# half as many robust ones (against pose_iterations from scratch): see fit_anny's start
+WARM_ITERATIONS = 100
 
 
 @dataclasses.dataclass
@@ -72,6 +77,7 @@ class AnnyFit:
     phenotype: dict
     rms_m: float
     neutral: np.ndarray
+    parameters: tuple = ()  # (phenotype (1, 6), rotvecs (1, J, 3), root (1, 3)): a start
 
 
 class _Rig:
@@ -249,9 +255,20 @@ def _initial_pose(rig: _Rig, mesh: torch.Tensor, coefficients: torch.Tensor) -> 
 
 
 def fit_anny(
-    mesh: np.ndarray, topology: str, build_iterations: int = 100, pose_iterations: int = 400
+    mesh: np.ndarray,
+    topology: str,
+    build_iterations: int = 100,
+    pose_iterations: int = 400,
+    start: AnnyFit | None = None,
 ) -> AnnyFit:
-    """Fit anny to one posed mesh of its ``topology`` ``(V, 3)``; see the module docstring."""
+    """Fit anny to one posed mesh of its ``topology`` ``(V, 3)``; see the module docstring.
+
+    ``start``: the fit of a nearby pose of the same body in the same frame (the previous
+    frame of a sequence, both in their canonical frames). Its build and pose are where
+    this fit starts, for :data:`WARM_ITERATIONS` + half as many iterations instead of
+    step 1, the rigid fits and ``pose_iterations`` + half: several times faster, within
+    about 0.1 mm of the fit from scratch on the corpus's motions (``bench/bench_fit.py``).
+    """
     rig = _rig(topology)
     if not can_fit(topology):
         raise ValueError(
@@ -265,8 +282,12 @@ def fit_anny(
             f"({len(rig.weights):,} vertices)"
         )
     with torch.enable_grad():
-        phenotype = _fit_phenotype(rig, given, build_iterations)
-        rotvecs, root = _initial_pose(rig, given, rig.coefficients(phenotype))
+        if start is not None and start.parameters:
+            phenotype, rotvecs, root = (p.detach().clone() for p in start.parameters)
+            pose_iterations = WARM_ITERATIONS
+        else:
+            phenotype = _fit_phenotype(rig, given, build_iterations)
+            rotvecs, root = _initial_pose(rig, given, rig.coefficients(phenotype))
         rows = torch.arange(0, len(given), FIT_EVERY)
         target = given[rows]
         value = phenotype.clone().requires_grad_(True)
@@ -298,7 +319,8 @@ def fit_anny(
         neutral = rig.body.pose(shape, *rig.body.neutral_pose(1))[0]
         neutral[:, 2] -= neutral[:, 2].min()
     values = phenotype[0].tolist()
-    return AnnyFit(dict(zip(PHENOTYPE_KEYS, values)), rms, neutral.numpy())
+    parameters = (phenotype, rotvecs.detach().clone(), root.detach().clone())
+    return AnnyFit(dict(zip(PHENOTYPE_KEYS, values)), rms, neutral.numpy(), parameters)
 
 
 _kept: collections.OrderedDict = collections.OrderedDict()

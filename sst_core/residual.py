@@ -85,6 +85,10 @@ DEPOSE_FROM_M, DEPOSE_FULL_M = 0.06, 0.09
 # the fit (:mod:`sst_core.fitting`); one fitted worse goes to the learnt de-poser
 FIT_MAX_RMS_M = 0.02
 FIT_QUANTUM_M = 1e-5  # a fitted mesh's canonical vertices are rounded to this first
+# a pose within this (RMS, canonical frames) of the last pose fitted starts from its fit
+# (a sequence's next frame: sst_core.fitting.fit_anny's start); a start that ends worse
+# than WARM_WORSE times its own error (and over WARM_FLOOR_M) is fitted again from scratch
+WARM_FROM_M, WARM_WORSE, WARM_FLOOR_M = 0.05, 2.0, 0.003
 DEPOSED_CACHE = 128  # de-posed poses kept by BaseResidual.deposed_pose (300 KB each here)
 # a pose is found again among them where its canonical vertices (_pose_signature) are
 # all this close to a kept one's; the first SIGNATURE_VERTICES are compared first
@@ -255,6 +259,7 @@ class BaseResidual(Generator):
         self._deposed: collections.OrderedDict = collections.OrderedDict()  # deposed_pose
         self._deposed_keys = itertools.count()
         self._deposed_lock = threading.Lock()
+        self._last_fit = None  # (canonical pose, AnnyFit): the start of the next (_fit_poses)
         # (faces digest, (V, 3) vertices): the reference body in the neutral pose for
         # :meth:`depose`, set from the checkpoint by sst_core.checkpoint.load_checkpoint
         self.reference: tuple | None = None
@@ -266,8 +271,9 @@ class BaseResidual(Generator):
         self.mirror_average = False
         # at inference, de-pose a posed identity of anny's 12,272-vertex topology by
         # fitting anny to it (sst_core.fitting, sst_core.transfer.prepare_identity);
-        # False: the learnt de-poser, milliseconds against seconds. Training never fits,
-        # and the base's poses are not fitted (docs/training/README.md, *Fitting anny*)
+        # and, with base_rotations "fitted", each pose of the base (_depose_poses);
+        # False: the learnt de-poser, milliseconds against seconds. Training never fits
+        # (docs/training/README.md, *Fitting anny*)
         self.fit_anny = True
 
     def attach_deposer(self, deposer: "BaseResidual | None") -> None:
@@ -466,8 +472,15 @@ class BaseResidual(Generator):
         left = []
         for row, mesh in enumerate(pose):
             canonical = _pose_signature(mesh.astype(np.float64)).astype(np.float64)
-            canonical = np.round(canonical / FIT_QUANTUM_M) * FIT_QUANTUM_M
-            result = fit_anny(canonical.astype(np.float32), topology)
+            canonical = np.round(canonical / FIT_QUANTUM_M).astype(np.float32) * FIT_QUANTUM_M
+            start = None
+            if self._last_fit is not None and self._last_fit[0].shape == canonical.shape:
+                near = np.sqrt(((self._last_fit[0] - canonical) ** 2).sum(-1).mean())
+                start = self._last_fit[1] if near <= WARM_FROM_M else None
+            result = fit_anny(canonical, topology, start=start)
+            if start is not None and result.rms_m > max(WARM_WORSE * start.rms_m, WARM_FLOOR_M):
+                result = fit_anny(canonical, topology)  # the start led it astray
+            self._last_fit = (canonical, result)
             if result.rms_m > FIT_MAX_RMS_M:
                 left.append(row)
                 continue
@@ -549,8 +562,9 @@ class BaseResidual(Generator):
         :data:`FIT_MAX_RMS_M` of the mesh; the rest go on as above. It takes seconds a
         mesh, so inference asks for it where :attr:`fit_anny` says so, once per identity
         (:func:`sst_core.transfer.prepare_identity`), and training does not. The base's
-        poses are not fitted: the shipped network, trained on the de-poser's poses,
-        reads fitted ones worse on keyframed motions (``docs/training/README.md``).
+        poses are fitted only by a model trained for it (``base_rotations`` ``"fitted"``,
+        :meth:`_depose_poses`): a network trained on the de-poser's poses reads fitted
+        ones worse on keyframed motions (``docs/training/README.md``).
         """
         faces = torch.as_tensor(faces, dtype=torch.int64)
         reference = self.reference_for(faces.cpu().numpy(), identity.shape[1])

@@ -67,8 +67,10 @@ def transfer_files(
         checkpoint says.
     fit : bool
         De-pose a posed identity by fitting anny, where the model de-poses and the
-        meshes are of anny's 12,272-vertex topology (seconds, once); False: the learnt
-        de-poser (:attr:`sst_core.residual.BaseResidual.fit_anny`).
+        meshes are of anny's 12,272-vertex topology (seconds, once), and each frame where
+        the model's base reads fitted poses (``base_rotations`` ``"fitted"``: each frame
+        starts from the last one's fit); False: the learnt de-poser
+        (:attr:`sst_core.residual.BaseResidual.fit_anny`).
 
     Returns
     -------

@@ -93,8 +93,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--mirror", action="store_true", help="models average each answer with "
                    "their mirror image's (twice the time; not with --explore)")
     p.add_argument("--no-fit", action="store_true", help="models de-pose a posed identity "
-                   "with their learnt de-poser instead of fitting anny to it (milliseconds "
-                   "instead of seconds, less accurate)")
+                   "(and, where their base reads fitted poses, each frame) with their learnt "
+                   "de-poser instead of fitting anny to it (milliseconds instead of seconds, "
+                   "less accurate)")
     g = p.add_argument_group("live shape exploration (--explore; each option below implies it)")
     g.add_argument("--explore", action="store_true", help="the identity is an anny body: a "
                    "slider per phenotype parameter, garment, source body and motion keys; "

@@ -35,7 +35,8 @@ class MethodSpec:
         For a model: average each answer with its mirror image's
         (:mod:`sst_core.symmetry`; ``sst-view --mirror``), whatever its checkpoint says.
     fit : bool
-        For a model that de-poses: fit anny to a posed identity of its topology
+        For a model that de-poses: fit anny to a posed identity of its topology, and to
+        each frame where its base reads fitted poses
         (:attr:`sst_core.residual.BaseResidual.fit_anny`); False (``sst-view --no-fit``):
         the learnt de-poser, faster and less accurate.
     """

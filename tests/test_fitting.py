@@ -171,3 +171,37 @@ def test_fitted_base_reads_the_pose_fitted_by_anny(posed_identity):
     plain = model("fitted")
     plain.fit_anny = False
     np.testing.assert_allclose(plain.deposed_pose(canonical(mesh), faces), learnt, atol=1e-6)
+
+
+def test_a_sequences_next_frame_starts_from_the_last_fit(monkeypatch):
+    """A nearby pose starts from the last fit: a few times faster, the same mesh."""
+    import sst_core.fitting as fitting
+    from sst_core.model import PRESETS, ModelConfig
+    from sst_core.residual import BaseResidual
+
+    identity = Identity("walker", BUILD)
+    motion = motion_names("heldout")[0]
+    frames = [_posed(identity, motion, f) for f in (10, 11)]
+    neutral = get_body(TOPO).neutral_vertices([identity])[0].numpy()
+    canonical = [identity_frame(torch.as_tensor(f).double()[None]).to_canonical(
+        torch.as_tensor(f).double()[None])[0].numpy().astype(np.float32) for f in frames]
+    first = fit_anny(canonical[0], TOPO)
+    cold = fit_anny(canonical[1], TOPO)
+    warm = fit_anny(canonical[1], TOPO, start=first)
+    assert _canonical_rmse(warm.neutral, cold.neutral) < 5e-4
+    assert _canonical_rmse(warm.neutral, neutral) < 0.003
+    # the model starts each frame from the last one it fitted
+    starts = []
+    fit = fitting.fit_anny
+
+    def spying(mesh, topology, *args, start=None, **options):
+        starts.append(start is not None)
+        return fit(mesh, topology, *args, start=start, **options)
+
+    monkeypatch.setattr(fitting, "fit_anny", spying)
+    config = {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": "fitted"}
+    model = BaseResidual(ModelConfig.from_dict(config)).eval()
+    model.attach_deposer(BaseResidual(ModelConfig.from_dict({**config, "base_rotations": "pose"})))
+    out = model.deposed_pose(np.stack(canonical).astype(np.float64), get_body(TOPO).faces)
+    assert starts == [False, True]
+    assert _canonical_rmse(out[1], cold.neutral) < 5e-4

@@ -46,8 +46,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--no-fit",
         action="store_true",
-        help="de-pose a posed identity with the learnt de-poser instead of fitting anny to "
-        "it (milliseconds instead of seconds; less accurate)",
+        help="de-pose a posed identity (and, for a model whose base reads fitted poses, "
+        "each pose) with the learnt de-poser instead of fitting anny to it (milliseconds "
+        "instead of seconds; less accurate)",
     )
     return p
 
