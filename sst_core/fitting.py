@@ -266,8 +266,9 @@ def fit_anny(
     ``start``: the fit of a nearby pose of the same body in the same frame (the previous
     frame of a sequence, both in their canonical frames). Its build and pose are where
     this fit starts, for :data:`WARM_ITERATIONS` + half as many iterations instead of
-    step 1, the rigid fits and ``pose_iterations`` + half: several times faster, within
-    about 0.1 mm of the fit from scratch on the corpus's motions (``bench/bench_fit.py``).
+    step 1, the rigid fits and ``pose_iterations`` + half: about 5 times faster, within
+    0.5 mm of the fit from scratch on an undressed body and up to 5 mm on one in a puffer
+    and a skirt, where it settles in another optimum (``bench/bench_fit.py``).
     """
     rig = _rig(topology)
     if not can_fit(topology):
