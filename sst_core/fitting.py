@@ -51,6 +51,10 @@ RIGID_REGION_MIN = 20
 # 615-vertex topologies have 3 and 1): it is not fitted (:func:`can_fit`)
 REGIONS_NEEDED = 8
 ROBUST_SCALE_M = 0.01
+# step 1 starts from the middle of the phenotype space and from this many fixed random
+# builds, BUILD_PROBE iterations each, then goes on from the BUILD_KEPT best of them and
+# keeps the best it ends at (_fit_phenotype)
+BUILD_STARTS, BUILD_PROBE, BUILD_KEPT, BUILD_SEED = 8, 10, 2, 20261221
 FIT_EVERY = 3  # the pose is fitted on every third vertex; the inversion uses all of them
 FITS_KEPT = 16  # fit_anny_kept keeps this many fits, found again by the mesh's bytes
 # a fit that starts from an earlier fit's parameters (a sequence's previous frame) skips
@@ -217,11 +221,17 @@ def _lbfgs(params, loss_fn, iterations: int) -> None:
 
 
 def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, iterations: int) -> torch.Tensor:
-    """Step 1: the phenotype ``(1, 6)`` from the rigid regions alone."""
-    given = [mesh[rows] - mesh[rows].mean(0) for rows in rig.regions]
-    value = torch.full((1, len(PHENOTYPE_KEYS)), 0.5, requires_grad=True)
+    """Step 1: the phenotype ``(1, 6)`` from the rigid regions alone.
 
-    def loss():
+    The region fit has local minima away from the middle of anny's phenotype space (an
+    old, short, heavy body came back at muscle 0.69 against 0.05, its regions 1.5 mm^2
+    off against 0.0005 at its true build), so it starts from the middle and from
+    :data:`BUILD_STARTS` fixed random builds, runs :data:`BUILD_PROBE` iterations from
+    each, goes on from the :data:`BUILD_KEPT` best and keeps the best it ends at.
+    """
+    given = [mesh[rows] - mesh[rows].mean(0) for rows in rig.regions]
+
+    def loss(value):
         rest, _ = rig.rest(rig.coefficients(value.clamp(0, 1)), rig.rigid)
         total, start = 0.0, 0
         for target in given:
@@ -232,8 +242,21 @@ def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, iterations: int) -> torch.Tens
             total = total + (part @ rotation.T - target).pow(2).sum()
         return total / len(rig.rigid) * 1e6  # mm^2
 
-    _lbfgs([value], loss, iterations)
-    return value.detach().clamp(0, 1)
+    generator = torch.Generator().manual_seed(BUILD_SEED)  # the same starts for every mesh
+    starts = [torch.full((1, len(PHENOTYPE_KEYS)), 0.5)]
+    starts += [torch.rand(1, len(PHENOTYPE_KEYS), generator=generator) for _ in range(BUILD_STARTS)]
+    probed = []
+    for start in starts:
+        value = start.clone().requires_grad_(True)
+        _lbfgs([value], lambda: loss(value), BUILD_PROBE)
+        with torch.no_grad():
+            probed.append((float(loss(value)), len(probed), value))
+    finished = []
+    for _, order, value in sorted(probed, key=lambda item: item[:2])[:BUILD_KEPT]:
+        _lbfgs([value], lambda: loss(value), iterations)
+        with torch.no_grad():
+            finished.append((float(loss(value)), order, value))
+    return min(finished, key=lambda item: item[:2])[2].detach().clamp(0, 1)
 
 
 def _initial_pose(rig: _Rig, mesh: torch.Tensor, coefficients: torch.Tensor) -> tuple:
