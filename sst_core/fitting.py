@@ -9,8 +9,8 @@ can do better: fit anny's build and pose to the mesh, then undo the fitted skinn
    :data:`RIGID_WEIGHT`) moves rigidly with that bone, so each such region of the posed
    mesh is the same region of the rest shape, moved rigidly. The phenotype is fitted to
    those regions (:data:`RIGID_REGION_MIN` vertices or more), each aligned to its rest
-   counterpart by a rigid fit of its own. No pose enters this step, so pose and build
-   cannot trade against each other.
+   counterpart by a rigid fit of its own, from several starting builds (the fit has local
+   minima). No pose enters this step, so pose and build cannot trade against each other.
 2. **The pose.** Each bone's rotation from rest, in world axes, and the root's position
    are fitted to the whole mesh with the phenotype of step 1, starting from each bone's
    rigid fit (anny's ``world-orient`` parameterisation: a bone's head follows its parent,
