@@ -416,15 +416,25 @@ class BaseResidual(Generator):
             if missing:
                 rows = self._depose_poses(pose[missing], ref, transfer, faces_np)
                 for b, mesh in zip(missing, rows):
-                    keys[b] = next(self._deposed_keys)
-                    self._deposed[keys[b]] = (signatures[b], mesh)
+                    keys[b] = self._keep(signatures[b], mesh)
             out = []
             for key in keys:
                 self._deposed.move_to_end(key)
                 out.append(self._deposed[key][1])
-            while len(self._deposed) > DEPOSED_CACHE:
-                self._deposed.popitem(last=False)
+            self._evict()
         return np.stack(out)  # (B, V, 3)
+
+    def _keep(self, signature: np.ndarray, mesh: np.ndarray, key: int | None = None) -> int:
+        """Keep ``mesh`` as the de-posed pose of ``signature`` (under ``key``); its key."""
+        key = next(self._deposed_keys) if key is None else key
+        self._deposed[key] = (signature, mesh)
+        self._deposed.move_to_end(key)
+        return key
+
+    def _evict(self) -> None:
+        """Drop the least recently used kept poses past :data:`DEPOSED_CACHE`."""
+        while len(self._deposed) > DEPOSED_CACHE:
+            self._deposed.popitem(last=False)
 
     def _depose_poses(self, pose: np.ndarray, ref: np.ndarray, transfer, faces) -> np.ndarray:
         """Canonical poses ``(B, V, 3)`` de-posed onto the canonical reference ``ref``.
@@ -501,13 +511,8 @@ class BaseResidual(Generator):
         with self._deposed_lock:
             for p, r in zip(pose, rest):
                 signature = _pose_signature(p)
-                key = self._kept_pose(signature)
-                if key is None:
-                    key = next(self._deposed_keys)
-                self._deposed[key] = (signature, r)
-                self._deposed.move_to_end(key)
-            while len(self._deposed) > DEPOSED_CACHE:
-                self._deposed.popitem(last=False)
+                self._keep(signature, r, self._kept_pose(signature))
+            self._evict()
 
     def _kept_pose(self, signature: np.ndarray) -> int | None:
         """The key of the kept de-posed pose with this :func:`_pose_signature`, or None."""

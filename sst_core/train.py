@@ -488,6 +488,9 @@ class Trainer:
             # on the CPU, where the batches are drawn; anny's reference body, as ours
             self.generator.attach_deposer(build_deposer(inner, self.generator.reference))
         self.base = self.generator.with_base if reads_base else None
+        # a "fitted" base reads the poses' true neutral meshes (anny's fit stands in for
+        # them at inference): in training and in validation
+        self.true_rests = reads_base and self.generator.config.base_rotations == "fitted"
         self.depose = self.generator.depose if reads_base and config.depose else None
         self._kept_deposed = {}  # (body, motion, frame) -> de-posed mesh: see kept_deposed
         self._twin = None  # the topology's twin map, for TrainConfig.mirror: see mirrored
@@ -577,8 +580,7 @@ class Trainer:
             depose = functools.partial(depose, ramp=False)  # as a learnt base de-poses
         if depose is not None and cfg.identity_poses and cfg.task == "transfer":
             triplets, depose = self.kept_deposed(triplets), None  # all de-posed now
-        if self.base is not None and self.generator.config.base_rotations == "fitted":
-            # the poses' true neutral meshes, which anny's fit stands in for at inference
+        if self.true_rests:
             rest = self.corpus.neutral(triplets.source).to(triplets.pose.dtype)
             triplets = dataclasses.replace(triplets, pose_rest=rest)
         if cfg.mirror:
@@ -694,8 +696,7 @@ class Trainer:
             return report
         for split in SPLITS:
             t = self.corpus.eval_triplets(split, self.config.val_triplets)
-            if self.base is not None and self.generator.config.base_rotations == "fitted":
-                # the true neutral meshes it trains on, not seconds-long fits of each pose
+            if self.true_rests:  # not seconds-long fits of each pose
                 self.generator.keep_deposed(t.pose, self.corpus.neutral(t.source))
             preds, _ = predict(self.generator, t, 4, self.device, self.corpus.faces)
             gt, pose = t.gt, t.pose
