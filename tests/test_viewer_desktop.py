@@ -37,7 +37,8 @@ def _start_server():
     """Start one ``Xvfb`` on a free display; returns ``(server, display)``."""
     read, write = os.pipe()
     server = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write), "-screen", "0", f"{SCREEN}x24", "-nolisten", "tcp"],
+        ["Xvfb", "-displayfd", str(write), "-screen", "0", f"{SCREEN}x24", "-nolisten", "tcp",
+         "-noreset"],
         pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     os.close(write)
@@ -57,8 +58,10 @@ def _answers(display):
 @pytest.fixture
 def xvfb():
     # A server that has written its display number may not take clients yet, and a display
-    # may be taken by another server the lock files do not show (a CI run once saw
-    # "bad X server connection"): wait until ours answers, else start another.
+    # may be taken by another server the lock files do not show: wait until ours answers,
+    # else start another.  "-noreset": by default Xvfb resets each time its last client
+    # leaves (here: each xdotool call), and a client connecting during the reset gets
+    # "bad X server connection" (two CI runs failed so).
     _need("Xvfb")
     _need("xdotool")
     for _ in range(3):
