@@ -13,6 +13,8 @@ main thread waits for the model.
 
 from __future__ import annotations
 
+import os
+
 from sst_viewer import keys, state
 from sst_viewer.state import PlaybackState
 
@@ -197,6 +199,21 @@ def show(explorer, filler=None, controls=None) -> None:
         controls.filler.start()
     try:
         explorer.plotter.show(auto_close=False)
+        _check_shown(explorer.plotter.ren_win)
     finally:
         controls.stop()
         explorer.close()
+
+
+def _check_shown(render_window) -> None:
+    """Raise where VTK fell back to an off-screen window, so none was ever shown.
+
+    An X server that refuses VTK's connection (gone, or resetting as its last client
+    left) makes VTK warn "bad X server connection", render into EGL and return at once.
+    """
+    from sst_viewer.backend import NoDisplayError
+
+    if any(render_window.IsA(kind) for kind in ("vtkEGLRenderWindow", "vtkOSOpenGLRenderWindow")):
+        display = os.environ.get("DISPLAY")
+        raise NoDisplayError(f"display {display!r} refused the window (VTK: bad X server "
+                             "connection); use --offscreen")

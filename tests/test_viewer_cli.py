@@ -132,6 +132,18 @@ def test_display_that_does_not_answer(capsys, base, monkeypatch, tmp_path):
     assert os.environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkEGLRenderWindow"
 
 
+def test_display_that_refuses_the_window(capsys, base, monkeypatch):
+    # the probe answered, but VTK's own connection is refused (an X server resetting as
+    # its last client left): VTK falls back to EGL and returns at once, shown nothing
+    from sst_viewer import backend
+
+    monkeypatch.setenv("DISPLAY", ":987")
+    monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW", raising=False)
+    monkeypatch.setattr(backend, "display_answers", lambda: True)
+    message = _error(capsys, base)
+    assert "':987' refused the window" in message and "--offscreen" in message
+
+
 def test_bad_checkpoint(capsys, base, tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
