@@ -3,6 +3,7 @@ methods from checkpoints and folders, and off-screen work computing only what it
 
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -60,6 +61,32 @@ def test_cache_is_per_frame_atomic_and_keyed_by_model(tmp_path):
     assert [p.name for p in a.folder.iterdir()] == [a.path(pose).name]  # no temporary left
     a.path(pose).write_bytes(b"damaged")
     assert a.load(pose) is None
+
+
+def test_cache_is_keyed_by_the_code_that_makes_the_outputs(monkeypatch, tmp_path):
+    # a fit changed in sst_core (same checkpoint) must not show the old fit's outputs
+    import shutil
+
+    import sst_core
+    from sst_viewer.frames import cache
+
+    package = tmp_path / "pkg" / "sst_core"
+    shutil.copytree(Path(sst_core.__file__).parent, package,
+                    ignore=shutil.ignore_patterns("assets", "__pycache__"))  # fmt: skip
+    monkeypatch.setattr(sst_core, "__file__", str(package / "__init__.py"))
+    identity, faces = np.zeros((4, 3), np.float32), np.array([[0, 1, 2]])
+    cache.code_digest.cache_clear()
+    before = FrameCache(tmp_path, identity, faces, "model-a").folder
+    assert FrameCache(tmp_path, identity, faces, "model-a").folder == before  # stable
+    fitting = package / "fitting.py"
+    source = fitting.read_text()
+    assert "ROBUST_SCALE_M = 0.01" in source
+    fitting.write_text(source.replace("ROBUST_SCALE_M = 0.01", "ROBUST_SCALE_M = 0.02"))
+    cache.code_digest.cache_clear()
+    try:
+        assert FrameCache(tmp_path, identity, faces, "model-a").folder != before
+    finally:
+        cache.code_digest.cache_clear()
 
 
 def test_default_cache_dir_shares_the_demo_root(monkeypatch, tmp_path):

@@ -2,14 +2,18 @@
 
 Entries live in one folder per (identity, faces, model) and are named after the input
 frame's own bytes, so a frame is reused whatever sequence it came in, any change to a
-mesh or to the checkpoint computes afresh, and a window closed (or Ctrl-C) mid-sequence
+mesh, to the checkpoint or to the code that makes the outputs (``sst_core``'s sources and
+anny's version: a model whose base fits anny gives other outputs when the fit changes)
+computes afresh, and a window closed (or Ctrl-C) mid-sequence
 leaves every finished frame behind and no half-written one
 (:func:`sst_core.io.atomic_write_bytes`).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib.metadata
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +43,23 @@ def _digest(*arrays, text: str = "") -> str:
     return h.hexdigest()
 
 
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """SHA-256 of ``sst_core``'s sources and anny's version: what turns weights into outputs."""
+    import sst_core
+
+    root = Path(sst_core.__file__).parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    try:
+        h.update(importlib.metadata.version("anny").encode())
+    except importlib.metadata.PackageNotFoundError:
+        pass
+    return h.hexdigest()
+
+
 class FrameCache:
     """Cached outputs of one model for one identity, one ``.npy`` file per input frame.
 
@@ -51,12 +72,13 @@ class FrameCache:
     faces : np.ndarray
         ``(F, 3)``.
     fingerprint : str
-        The checkpoint's sha256.
+        The checkpoint's sha256 (and how it is run); :func:`code_digest` is added to it.
     """
 
     def __init__(self, root, identity: np.ndarray, faces: np.ndarray, fingerprint: str):
         root = Path(root) if root is not None else default_cache_dir()
-        self.folder = root / f"transfer-{_digest(identity, faces, text=fingerprint)[:32]}"
+        text = f"{fingerprint}:{code_digest()}"
+        self.folder = root / f"transfer-{_digest(identity, faces, text=text)[:32]}"
 
     def path(self, pose: np.ndarray) -> Path:
         """Where the output for input frame ``pose`` ``(V, 3)`` is kept."""
