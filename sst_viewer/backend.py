@@ -24,12 +24,9 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-_HELD: dict[str, int] = {}  # display -> the probe's open connection
-
-
 @functools.lru_cache(maxsize=8)
 def _x_answers(display: str) -> bool:
-    # The connection is kept open for the life of the process, never closed: an X server
+    # The connection is left open for the life of the process, never closed: an X server
     # with no other client (a bare Xvfb) resets when its last client leaves, and VTK
     # connecting during that reset gets "bad X server connection" (seen in CI).
     library = ctypes.util.find_library("X11")
@@ -38,11 +35,7 @@ def _x_answers(display: str) -> bool:
     x11 = ctypes.CDLL(library)
     x11.XOpenDisplay.restype = ctypes.c_void_p
     x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
-    connection = x11.XOpenDisplay(display.encode())
-    if not connection:
-        return False
-    _HELD[display] = connection
-    return True
+    return bool(x11.XOpenDisplay(display.encode()))
 
 
 def display_answers() -> bool:
