@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 
 from sst_viewer import keys, state
+from sst_viewer.backend import NoDisplayError
 from sst_viewer.state import PlaybackState
 
 CLICK_SLOP_PX = 4  # a press and release farther apart than this is a camera drag
@@ -211,8 +212,6 @@ def _check_shown(render_window) -> None:
     An X server that refuses VTK's connection (gone, or resetting as its last client
     left) makes VTK warn "bad X server connection", render into EGL and return at once.
     """
-    from sst_viewer.backend import NoDisplayError
-
     if any(render_window.IsA(kind) for kind in ("vtkEGLRenderWindow", "vtkOSOpenGLRenderWindow")):
         display = os.environ.get("DISPLAY")
         raise NoDisplayError(f"display {display!r} refused the window (VTK: bad X server "

@@ -63,13 +63,14 @@ def test_cache_is_per_frame_atomic_and_keyed_by_model(tmp_path):
     assert a.load(pose) is None
 
 
-def test_cache_is_keyed_by_the_code_that_makes_the_outputs(monkeypatch, tmp_path):
+def test_cache_is_keyed_by_the_code_that_makes_the_outputs(monkeypatch, tmp_path, request):
     # a fit changed in sst_core (same checkpoint) must not show the old fit's outputs
     import shutil
 
     import sst_core
     from sst_viewer.frames import cache
 
+    request.addfinalizer(cache.code_digest.cache_clear)  # no copy's digest left behind
     package = tmp_path / "pkg" / "sst_core"
     shutil.copytree(Path(sst_core.__file__).parent, package,
                     ignore=shutil.ignore_patterns("assets", "__pycache__"))  # fmt: skip
@@ -83,10 +84,7 @@ def test_cache_is_keyed_by_the_code_that_makes_the_outputs(monkeypatch, tmp_path
     assert "ROBUST_SCALE_M = 0.01" in source
     fitting.write_text(source.replace("ROBUST_SCALE_M = 0.01", "ROBUST_SCALE_M = 0.02"))
     cache.code_digest.cache_clear()
-    try:
-        assert FrameCache(tmp_path, identity, faces, "model-a").folder != before
-    finally:
-        cache.code_digest.cache_clear()
+    assert FrameCache(tmp_path, identity, faces, "model-a").folder != before
 
 
 def test_default_cache_dir_shares_the_demo_root(monkeypatch, tmp_path):
