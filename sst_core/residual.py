@@ -329,7 +329,11 @@ class BaseResidual(Generator):
         ident = identity.detach().cpu().double().numpy()
         posed = pose[..., :3].cpu().double().numpy()  # (B, V, 3)
         if rest is not None:
-            rest = torch.as_tensor(rest).detach().cpu().double().numpy()
+            rest = (
+                rest.detach().cpu().double().numpy()
+                if torch.is_tensor(rest)
+                else np.asarray(rest, dtype=np.float64)
+            )
         elif self.config.base_rotations != "identity":
             rest = self.deposed_pose(posed, faces)
         base, rot = transfer(ident, posed, rotations=True, rest=rest)
@@ -436,7 +440,9 @@ class BaseResidual(Generator):
         while len(self._deposed) > DEPOSED_CACHE:
             self._deposed.popitem(last=False)
 
-    def _depose_poses(self, pose: np.ndarray, ref: np.ndarray, transfer, faces) -> np.ndarray:
+    def _depose_poses(
+        self, pose: np.ndarray, ref: np.ndarray, transfer, faces, fit: bool | None = None
+    ) -> np.ndarray:
         """Canonical poses ``(B, V, 3)`` de-posed onto the canonical reference ``ref``.
 
         ``"pose"``: by the rotation transfer alone. ``"learnt"``: by :meth:`depose`, with
@@ -462,16 +468,23 @@ class BaseResidual(Generator):
             )
         out = np.empty(pose.shape, dtype=np.float64)
         rest = list(range(len(pose)))
-        if mode == "fitted" and self.fit_anny:
-            rest = self._fit_poses(pose, faces, out)
+        if mode == "fitted" and (self.fit_anny if fit is None else fit):
+            # a sequence's body is fitted from scratch (fit given, source_rest), so that
+            # it does not depend on what the process fitted before; a per-frame caller
+            # (fit None) starts each frame from the last one's fit
+            rest = self._fit_poses(pose, faces, out, warm=fit is None)
         if rest:
             given = torch.as_tensor(pose[rest], dtype=torch.float32)
             mesh = self.depose(given, torch.as_tensor(faces), ramp=False)
             out[rest] = identity_frame(mesh).to_canonical(mesh).double().numpy()
         return out
 
-    def _fit_poses(self, pose: np.ndarray, faces, out: np.ndarray) -> list:
-        """Fit anny to the poses ``(B, V, 3)`` into ``out``; the rows it could not fit."""
+    def _fit_poses(self, pose: np.ndarray, faces, out: np.ndarray, warm: bool = True) -> list:
+        """Fit anny to the poses ``(B, V, 3)`` into ``out``; the rows it could not fit.
+
+        ``warm``: a pose near the last one fitted starts from its fit (a sequence's frames
+        one by one); False: every pose is fitted from scratch.
+        """
         topology = anny_topology(faces_digest(faces), pose.shape[1])
         if topology is None:
             return list(range(len(pose)))
@@ -484,13 +497,14 @@ class BaseResidual(Generator):
             canonical = _pose_signature(mesh.astype(np.float64)).astype(np.float64)
             canonical = np.round(canonical / FIT_QUANTUM_M).astype(np.float32) * FIT_QUANTUM_M
             start = None
-            if self._last_fit is not None and self._last_fit[0].shape == canonical.shape:
+            if warm and self._last_fit is not None and self._last_fit[0].shape == canonical.shape:
                 near = np.sqrt(((self._last_fit[0] - canonical) ** 2).sum(-1).mean())
                 start = self._last_fit[1] if near <= WARM_FROM_M else None
             result = fit_anny(canonical, topology, start=start)
             if start is not None and result.rms_m > max(WARM_WORSE * start.rms_m, WARM_FLOOR_M):
                 result = fit_anny(canonical, topology)  # the start led it astray
-            self._last_fit = (canonical, result)
+            if warm:
+                self._last_fit = (canonical, result)
             if result.rms_m > FIT_MAX_RMS_M:
                 left.append(row)
                 continue
@@ -513,6 +527,49 @@ class BaseResidual(Generator):
                 signature = _pose_signature(p)
                 self._keep(signature, r, self._kept_pose(signature))
             self._evict()
+
+    @torch.no_grad()
+    def source_rest(self, pose: np.ndarray, faces, fit: bool = True) -> np.ndarray | None:
+        """The moving body's own mesh in the neutral pose, estimated from some of its frames.
+
+        A sequence has one body, so its neutral mesh, which the base reads its rotations
+        from (``base_rotations`` ``"pose"``, ``"learnt"``, ``"fitted"``), is the same in
+        every frame: it is estimated once, from the frames given (frame 0 of a sequence,
+        or a few frames, whose estimates are averaged), and every frame's base reads it
+        (:meth:`with_base`'s ``rest``, :class:`sst_core.transfer.PreparedSource`).
+        Unlike :meth:`deposed_pose`, nothing is kept or warm-started: the same frames
+        give the same mesh whatever was computed before.
+
+        Parameters
+        ----------
+        pose : numpy.ndarray
+            Frames of one body, each in a canonical frame, ``(K, V, 3)``.
+        faces : array-like
+            ``(F, 3)`` int64.
+        fit : bool
+            With ``base_rotations`` ``"fitted"``: fit anny to the frames where the
+            topology allows; False: the learnt de-poser (milliseconds against seconds).
+
+        Returns
+        -------
+        numpy.ndarray or None
+            ``(V, 3)`` float64 in its own canonical frame; None where the base reads its
+            rotations from the identity (``"identity"``, or a topology with no reference).
+        """
+        if self.config.base_rotations == "identity":
+            return None
+        faces_np = faces.detach().cpu().numpy() if torch.is_tensor(faces) else np.asarray(faces)
+        reference = self.reference_for(faces_np, pose.shape[1])
+        if reference is None:
+            return None
+        ref = torch.as_tensor(np.asarray(reference, dtype=np.float64))[None]  # (1, V, 3)
+        ref = identity_frame(ref).to_canonical(ref).numpy()
+        transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
+        rests = torch.as_tensor(
+            self._depose_poses(np.asarray(pose, dtype=np.float64), ref, transfer, faces_np, fit)
+        )  # (K, V, 3), each in its own canonical frame
+        mean = rests.mean(dim=0, keepdim=True)  # (1, V, 3)
+        return identity_frame(mean).to_canonical(mean)[0].numpy()
 
     def _kept_pose(self, signature: np.ndarray) -> int | None:
         """The key of the kept de-posed pose with this :func:`_pose_signature`, or None."""

@@ -103,7 +103,12 @@ class PreparedIdentity:
 
 
 def prepare_identity(
-    model, identity: torch.Tensor, faces=None, neutral: bool = False, mirror: bool | None = None
+    model,
+    identity: torch.Tensor,
+    faces=None,
+    neutral: bool = False,
+    mirror: bool | None = None,
+    fit: bool | None = None,
 ) -> PreparedIdentity:
     """Canonical frame and modulations of identities ``(B, V, 3)`` (world coordinates).
 
@@ -116,11 +121,15 @@ def prepare_identity(
     answers (None: the model's ``mirror_average``), the image of the identity as
     de-posed, so that it is de-posed once; ignored on a topology with no
     twin map (:func:`sst_core.symmetry.topology_mirror_map`) or without faces.
+    ``fit``: de-pose a posed identity of anny's topology by fitting anny (None: the
+    model's ``fit_anny``, set from its checkpoint).
     """
     faces_t = _faces_for(model, faces, identity.device)
     given = identity
+    if fit is None:
+        fit = getattr(model, "fit_anny", False)
     if getattr(model, "reads_base", False) and not neutral:
-        identity = model.depose(identity, faces_t, fit=getattr(model, "fit_anny", False))
+        identity = model.depose(identity, faces_t, fit=fit)
         given, neutral = identity, True  # the mirror image is the de-posed one's
     frame = identity_frame(identity)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)
@@ -135,13 +144,79 @@ def prepare_identity(
             twin = topology_mirror_map(faces_np, n, reference)
         if twin is not None:
             image = mirror_image(given, twin)
-            prepared.mirrored = prepare_identity(model, image, faces, neutral, mirror=False)
+            prepared.mirrored = prepare_identity(model, image, faces, neutral, False, fit)
             prepared.twin = twin
     return prepared
 
 
-def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch.Tensor:
-    """Posed frames ``(B, V, 3)`` in world coordinates -> outputs ``(B, V, 3)`` beside them."""
+@dataclasses.dataclass
+class PreparedSource:
+    """The moving body of a sequence, prepared once: its own mesh in the neutral pose.
+
+    Attributes
+    ----------
+    rest : numpy.ndarray or None
+        The body's neutral mesh in its canonical frame, ``(V, 3)`` float64, which every
+        frame's base reads its rotations from; None: the base reads them from the
+        identity (a model whose base does, or a topology with no reference body).
+    mirrored : PreparedSource or None
+        The mirror image's, where the identity was prepared with its mirror image.
+    """
+
+    rest: np.ndarray | None  # (V, 3)
+    mirrored: "PreparedSource | None" = None
+
+    def rests(self, n: int) -> np.ndarray | None:
+        """``rest`` for a batch of ``n`` frames, ``(n, V, 3)`` (a view), or None."""
+        return None if self.rest is None else np.broadcast_to(self.rest, (n, *self.rest.shape))
+
+
+def prepare_source(
+    model, frames: torch.Tensor, prepared: PreparedIdentity, fit: bool | None = None
+) -> PreparedSource:
+    """Estimate the moving body's neutral mesh once, from some of its frames.
+
+    Every frame of a sequence shows one body, so what its base needs of that body (the
+    mesh its rotations are read from, :meth:`sst_core.residual.BaseResidual.source_rest`)
+    is worked out once, from ``frames`` (frame 0, or a few frames, averaged), and every
+    frame then costs little more than the network. A frame's output then depends on the
+    sequence's body and on the frame alone, not on which frames were computed before.
+
+    Parameters
+    ----------
+    model : Generator
+        A loaded model.
+    frames : torch.Tensor
+        A few frames of the moving body, world coordinates, ``(K, V, 3)``.
+    prepared : PreparedIdentity
+        The identity, prepared (:func:`prepare_identity`): its faces and mirror image.
+    fit : bool, optional
+        Fit anny to the frames where the model's base reads fitted poses and the topology
+        is one of anny's (seconds, once); False: the learnt de-poser. None: the model's
+        ``fit_anny``.
+    """
+    if not getattr(model, "reads_base", False) or model.config.base_rotations == "identity":
+        return PreparedSource(None)
+    if fit is None:
+        fit = getattr(model, "fit_anny", False)
+    frames = frames.detach().cpu().double()
+    canonical = identity_frame(frames).to_canonical(frames).numpy()  # (K, V, 3)
+    source = PreparedSource(model.source_rest(canonical, prepared.faces, fit=fit))
+    if prepared.mirrored is not None and source.rest is not None:
+        image = mirror_image(torch.as_tensor(source.rest)[None], prepared.twin)  # (1, V, 3)
+        source.mirrored = PreparedSource(identity_frame(image).to_canonical(image)[0].numpy())
+    return source
+
+
+def deform_world(
+    model, pose: torch.Tensor, prepared: PreparedIdentity, source: PreparedSource | None = None
+) -> torch.Tensor:
+    """Posed frames ``(B, V, 3)`` in world coordinates -> outputs ``(B, V, 3)`` beside them.
+
+    ``source``: the moving body, prepared once for its sequence (:func:`prepare_source`);
+    None: each frame's base de-poses that frame on its own (the per-frame path, for frames
+    of different bodies: :meth:`sst_core.residual.BaseResidual.deposed_pose`).
+    """
     if pose.shape[1] != prepared.n_vertices:
         raise ValueError(
             f"frames have {pose.shape[1]:,} vertices, the identity {prepared.n_vertices:,}"
@@ -149,7 +224,8 @@ def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch
     frame = pose_frame(pose, prepared.canonical)
     inputs = canonical_inputs(pose, frame, prepared.faces)
     if getattr(model, "reads_base", False):
-        inputs = model.with_base(inputs, prepared.canonical, prepared.faces)
+        rest = None if source is None else source.rests(len(pose))
+        inputs = model.with_base(inputs, prepared.canonical, prepared.faces, rest=rest)
     # the fused path computes exactly the deform of the paper's Generator and of the
     # shipped BaseResidual (tested to 1e-5 m), without autograd; other subclasses that
     # override deform (the absolute-output ablation) take their own
@@ -163,7 +239,8 @@ def deform_world(model, pose: torch.Tensor, prepared: PreparedIdentity) -> torch
     if prepared.mirrored is None:
         return out
     # the mirror image's answer, mirrored back: the same body, an error partly its own
-    other = deform_world(model, mirror_image(pose, prepared.twin), prepared.mirrored)
+    mirrored = None if source is None else source.mirrored
+    other = deform_world(model, mirror_image(pose, prepared.twin), prepared.mirrored, mirrored)
     return 0.5 * (out + mirror_image(other, prepared.twin))
 
 
@@ -184,32 +261,64 @@ def run_model(
 
 
 @torch.no_grad()
-def predict(model, triplets, batch_size: int, device, faces=None, neutral: bool = False) -> tuple:
+def predict(
+    model,
+    triplets,
+    batch_size: int,
+    device,
+    faces=None,
+    neutral: bool = False,
+    sequences: bool = False,
+    fit: bool | None = None,
+) -> tuple:
     """Run a model on triplets (:class:`sst_core.corpus.Triplets`) in batches.
 
-    ``model`` is a network (run through :func:`run_model`, ``neutral`` passed on) or any
-    other method given as a callable ``method(pose (B, V, 3), identity (B, V, 3)) ->
-    (B, V, 3)`` on world coordinates, such as :class:`sst_core.arap.ArapMethod`.
+    ``model`` is a network (run through :func:`deform_world`, ``neutral`` passed on to
+    :func:`prepare_identity`) or any other method given as a callable
+    ``method(pose (B, V, 3), identity (B, V, 3)) -> (B, V, 3)`` on world coordinates,
+    such as :class:`sst_core.arap.ArapMethod`.
+
+    ``sequences``: the triplets of one source body in one motion are frames of one
+    sequence, as a user's folder is: that body is prepared once (:func:`prepare_source`,
+    from its earliest frame among them) and every frame reads it. False: each frame is
+    de-posed on its own (the per-frame path). ``fit``: as :func:`prepare_source`.
 
     Returns
     -------
     tuple
         ``(predictions (K, V, 3) on the CPU, seconds spent in the model)``.
     """
-    outputs, seconds = [], 0.0
-    for i in range(0, triplets.pose.shape[0], batch_size):
-        pose = triplets.pose[i : i + batch_size].to(device)
-        identity = triplets.identity[i : i + batch_size].to(device)
-        start = time.perf_counter()
-        if isinstance(model, torch.nn.Module):
-            out = run_model(model, pose, identity, faces, neutral)
-        else:
-            out = torch.as_tensor(model(pose, identity))
-        if out.device.type == "cuda":
-            torch.cuda.synchronize(out.device)
-        seconds += time.perf_counter() - start
-        outputs.append(out.float().cpu())
-    return torch.cat(outputs), seconds
+    n = triplets.pose.shape[0]
+    groups = [np.arange(n)]
+    network = isinstance(model, torch.nn.Module)
+    if sequences and network:
+        keys = list(zip(np.asarray(triplets.source).tolist(), np.asarray(triplets.motion).tolist()))
+        order = {}
+        for i, key in enumerate(keys):
+            order.setdefault(key, []).append(i)
+        frame = np.asarray(triplets.frame)
+        groups = [np.array(sorted(rows, key=lambda i: (frame[i], i))) for rows in order.values()]
+    outputs, seconds = [None] * n, 0.0
+    for rows in groups:
+        source = None
+        for i in range(0, len(rows), batch_size):
+            chunk = rows[i : i + batch_size]
+            pose = triplets.pose[chunk].to(device)
+            identity = triplets.identity[chunk].to(device)
+            start = time.perf_counter()
+            if network:
+                prepared = prepare_identity(model, identity, faces, neutral, fit=fit)
+                if sequences and source is None:
+                    source = prepare_source(model, pose[:1], prepared, fit=fit)
+                out = deform_world(model, pose, prepared, source)
+            else:
+                out = torch.as_tensor(model(pose, identity))
+            if out.device.type == "cuda":
+                torch.cuda.synchronize(out.device)
+            seconds += time.perf_counter() - start
+            for j, row in enumerate(chunk.tolist()):
+                outputs[row] = out[j].float().cpu()
+    return torch.stack(outputs), seconds
 
 
 @torch.no_grad()
@@ -220,8 +329,17 @@ def transfer_stream(
     batch_size: int = 8,
     device=None,
     faces=None,
+    *,
+    per_frame: bool = False,
+    source_frames: int = 1,
+    fit: bool | None = None,
+    mirror: bool | None = None,
 ) -> Iterator[np.ndarray]:
     """Yield one ``(V, 3)`` output per ``(V, 3)`` input frame, in order.
+
+    The frames are one body moving: the identity is prepared once and so is the moving
+    body (:func:`prepare_source`, from the first ``source_frames`` frames), so that each
+    further frame costs little more than the network.
 
     Parameters
     ----------
@@ -238,26 +356,45 @@ def transfer_stream(
         Where to run; defaults to the model's device.
     faces : array-like, optional
         ``(F, 3)`` triangles shared by every mesh; needed by models that read normals.
+    per_frame : bool
+        The frames are of different bodies: de-pose each on its own (seconds a frame
+        where the model fits anny), not the sequence's body once.
+    source_frames : int
+        How many of the first frames the moving body is estimated from (averaged).
+    fit : bool, optional
+        Fit anny to a posed identity and to the moving body, where the topology is
+        anny's (seconds, once each); False: the learnt de-poser. None: the checkpoint's
+        setting.
+    mirror : bool, optional
+        Also run the mirror images and average (twice the time); None: the checkpoint's
+        setting.
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be positive, got {batch_size}")
+    if source_frames < 1:
+        raise ValueError(f"source_frames must be positive, got {source_frames}")
     device = _device_of(model, device)
     model = model.to(device).eval()
     identity = torch.as_tensor(np.asarray(identity_vertices, dtype=np.float32), device=device)
-    prepared = prepare_identity(model, identity[None], faces)  # once per sequence
-    pending = []
+    prepared = prepare_identity(model, identity[None], faces, mirror=mirror, fit=fit)
+    source = None  # the moving body, prepared from the first batch (not per_frame)
+    for chunk in _batches(frames, batch_size, source_frames):
+        pose = torch.as_tensor(np.stack(chunk), device=device)  # (b, V, 3)
+        if source is None and not per_frame:
+            source = prepare_source(model, pose[:source_frames], prepared, fit=fit)
+        yield from deform_world(model, pose, prepared, source).cpu().numpy()
+
+
+def _batches(frames: Iterable, size: int, first: int) -> Iterator[list]:
+    """``frames`` read lazily, ``size`` at a time; the first batch at least ``first``."""
+    pending, want = [], max(size, first)
     for frame in frames:
         pending.append(np.asarray(frame, dtype=np.float32))
-        if len(pending) == batch_size:
-            yield from _run(model, prepared, pending, device)
-            pending = []
+        if len(pending) == want:
+            yield pending
+            pending, want = [], size
     if pending:
-        yield from _run(model, prepared, pending, device)
-
-
-def _run(model, prepared: PreparedIdentity, frames: list, device) -> Iterator[np.ndarray]:
-    pose = torch.as_tensor(np.stack(frames), device=device)  # (b, V, 3)
-    yield from deform_world(model, pose, prepared).cpu().numpy()
+        yield pending
 
 
 def transfer(
@@ -268,8 +405,12 @@ def transfer(
     device=None,
     progress: Callable[[int], None] | None = None,
     faces=None,
+    **options,
 ) -> np.ndarray:
     """Give posed frames the identity's body shape.
+
+    The frames are one body moving, prepared once (:func:`transfer_stream`, whose keyword
+    options ``per_frame``, ``source_frames``, ``fit`` and ``mirror`` it takes).
 
     Parameters
     ----------
@@ -304,7 +445,7 @@ def transfer(
     if poses.ndim != 3 or poses.shape[-1] != 3:
         raise ValueError(f"pose_vertices must be (T, V, 3), got {poses.shape}")
     out = np.empty_like(poses)
-    stream = transfer_stream(model, identity_vertices, poses, batch_size, device, faces)
+    stream = transfer_stream(model, identity_vertices, poses, batch_size, device, faces, **options)
     for t, frame in enumerate(stream):
         out[t] = frame
         if progress is not None:
