@@ -40,7 +40,7 @@ from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.frames import identity_frame
 from sst_core.metrics import rmse
-from sst_core.residual import anny_reference, faces_digest
+from sst_core.topology import anny_reference, faces_digest
 
 SPLITS = ("val_unseen_identity", "val_unseen_motion", "val_random_pose",
           "val_posed_identity", "detail")  # fmt: skip

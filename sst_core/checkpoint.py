@@ -31,7 +31,7 @@ from sst_core.atomic import atomic_write_bytes
 from sst_core.errors import InputError
 from sst_core.generators import GENERATORS, build_generator
 from sst_core.model import Generator, ModelConfig
-from sst_core.residual import anny_topology_reference
+from sst_core.topology import anny_topology_reference
 
 FORMAT = 2  # 1: inputs centred on the horizontal bounding box, z above the floor
 NORMALISATION = (

@@ -56,8 +56,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import functools
-import hashlib
 import itertools
 import threading
 
@@ -70,6 +68,7 @@ from sst_core.frames import Frame, identity_frame
 from sst_core.geometry import vertex_normals
 from sst_core.metrics import rmse
 from sst_core.model import Generator, ModelConfig
+from sst_core.topology import anny_reference, anny_topology, faces_digest
 
 CODE = 128  # width of the identity's pooled code and of the placement MLP
 BASE_ROTATIONS = ("identity", "pose", "learnt", "fitted")  # where the base reads its rotations
@@ -109,42 +108,6 @@ class ResidualStyle:
 
     modulations: list
     code: torch.Tensor
-
-
-def faces_digest(faces) -> str:
-    """A short digest of a topology's triangles, to tell topologies apart."""
-    return hashlib.sha256(np.asarray(faces, dtype=np.int64).tobytes()).hexdigest()[:16]
-
-
-@functools.lru_cache(maxsize=4)
-def anny_topology_reference(topology: str) -> tuple:
-    """``(faces digest, (V, 3) vertices)`` of anny's reference body in the neutral pose."""
-    from sst_core.body import Identity, get_body
-
-    body = get_body(topology)
-    neutral = body.neutral_vertices([Identity("reference", {})])[0]  # (V, 3)
-    return faces_digest(body.faces), neutral.numpy()
-
-
-def anny_topology(digest: str, n_vertices: int) -> str | None:
-    """The name of anny's topology with this vertex count and faces digest, or None."""
-    from sst_core.body import TOPOLOGIES
-
-    for topology, count in TOPOLOGIES.items():
-        if count == n_vertices and anny_topology_reference(topology)[0] == digest:
-            return topology
-    return None
-
-
-def anny_reference(digest: str, n_vertices: int) -> np.ndarray | None:
-    """The reference body of anny (every phenotype 0.5) in the neutral pose, ``(V, 3)``.
-
-    Only for meshes in one of anny's topologies (the same vertex count and the faces of
-    :func:`faces_digest` ``digest``); ``None`` for any other topology. Builds anny's
-    model of that topology on first use.
-    """
-    topology = anny_topology(digest, n_vertices)
-    return None if topology is None else anny_topology_reference(topology)[1]
 
 
 class _Diffuse(torch.autograd.Function):
@@ -300,7 +263,7 @@ class BaseResidual(Generator):
 
     @torch.no_grad()
     def with_base(
-        self, pose: torch.Tensor, identity: torch.Tensor, faces, rest=None
+        self, pose: torch.Tensor, identity: torch.Tensor, faces, rest=None, learnt=None
     ) -> torch.Tensor:
         """Append the base to canonical pose inputs.
 
@@ -316,6 +279,9 @@ class BaseResidual(Generator):
             The posed bodies' own meshes in the neutral pose, each in its canonical frame,
             ``(B, V, 3)``: what the base reads its rotations from, in place of
             :meth:`deposed_pose`'s (training a ``"fitted"`` model reads the corpus's).
+        learnt : callable, optional
+            The :attr:`deposer` network, run (:meth:`depose`'s ``learnt``), where
+            :meth:`deposed_pose` needs it.
 
         Returns
         -------
@@ -335,7 +301,7 @@ class BaseResidual(Generator):
                 else np.asarray(rest, dtype=np.float64)
             )
         elif self.config.base_rotations != "identity":
-            rest = self.deposed_pose(posed, faces)
+            rest = self.deposed_pose(posed, faces, learnt)
         base, rot = transfer(ident, posed, rotations=True, rest=rest)
         base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
         rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
@@ -380,7 +346,7 @@ class BaseResidual(Generator):
         out = np.concatenate(out, axis=2).transpose(1, 0, 2)  # (B, V, 12 * lengths)
         return torch.as_tensor(out, dtype=inputs.dtype, device=inputs.device)
 
-    def deposed_pose(self, pose: np.ndarray, faces) -> np.ndarray | None:
+    def deposed_pose(self, pose: np.ndarray, faces, learnt=None) -> np.ndarray | None:
         """Canonical poses ``(B, V, 3)`` turned into the reference's neutral pose (or None).
 
         The posed body keeps its own build, so the rotations from these meshes' 1-rings
@@ -412,13 +378,13 @@ class BaseResidual(Generator):
                 rows = dict.fromkeys(first)  # the rows seen so far with a pose of their own
                 first.append(next((a for a in rows if _same_pose(signatures[a], signature)), b))
             rows = list(dict.fromkeys(first))
-            deposed = self._depose_poses(pose[rows], ref, transfer, faces_np)  # (U, V, 3)
+            deposed = self._depose_poses(pose[rows], ref, transfer, faces_np, learnt=learnt)
             return deposed[[rows.index(a) for a in first]]  # (B, V, 3)
         with self._deposed_lock:  # training draws its next batch in a second thread
             keys = [self._kept_pose(signature) for signature in signatures]
             missing = [b for b, key in enumerate(keys) if key is None]
             if missing:
-                rows = self._depose_poses(pose[missing], ref, transfer, faces_np)
+                rows = self._depose_poses(pose[missing], ref, transfer, faces_np, learnt=learnt)
                 for b, mesh in zip(missing, rows):
                     keys[b] = self._keep(signatures[b], mesh)
             out = []
@@ -441,7 +407,13 @@ class BaseResidual(Generator):
             self._deposed.popitem(last=False)
 
     def _depose_poses(
-        self, pose: np.ndarray, ref: np.ndarray, transfer, faces, fit: bool | None = None
+        self,
+        pose: np.ndarray,
+        ref: np.ndarray,
+        transfer,
+        faces,
+        fit: bool | None = None,
+        learnt=None,
     ) -> np.ndarray:
         """Canonical poses ``(B, V, 3)`` de-posed onto the canonical reference ``ref``.
 
@@ -475,7 +447,7 @@ class BaseResidual(Generator):
             rest = self._fit_poses(pose, faces, out, warm=fit is None)
         if rest:
             given = torch.as_tensor(pose[rest], dtype=torch.float32)
-            mesh = self.depose(given, torch.as_tensor(faces), ramp=False)
+            mesh = self.depose(given, torch.as_tensor(faces), ramp=False, learnt=learnt)
             out[rest] = identity_frame(mesh).to_canonical(mesh).double().numpy()
         return out
 
@@ -529,7 +501,9 @@ class BaseResidual(Generator):
             self._evict()
 
     @torch.no_grad()
-    def source_rest(self, pose: np.ndarray, faces, fit: bool = True) -> np.ndarray | None:
+    def source_rest(
+        self, pose: np.ndarray, faces, fit: bool = True, learnt=None
+    ) -> np.ndarray | None:
         """The moving body's own mesh in the neutral pose, estimated from some of its frames.
 
         A sequence has one body, so its neutral mesh, which the base reads its rotations
@@ -549,6 +523,8 @@ class BaseResidual(Generator):
         fit : bool
             With ``base_rotations`` ``"fitted"``: fit anny to the frames where the
             topology allows; False: the learnt de-poser (milliseconds against seconds).
+        learnt : callable, optional
+            The :attr:`deposer` network, run (:meth:`depose`'s ``learnt``).
 
         Returns
         -------
@@ -566,7 +542,9 @@ class BaseResidual(Generator):
         ref = identity_frame(ref).to_canonical(ref).numpy()
         transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
         rests = torch.as_tensor(
-            self._depose_poses(np.asarray(pose, dtype=np.float64), ref, transfer, faces_np, fit)
+            self._depose_poses(
+                np.asarray(pose, dtype=np.float64), ref, transfer, faces_np, fit, learnt
+            )
         )  # (K, V, 3), each in its own canonical frame
         mean = rests.mean(dim=0, keepdim=True)  # (1, V, 3)
         return identity_frame(mean).to_canonical(mean)[0].numpy()
@@ -588,7 +566,7 @@ class BaseResidual(Generator):
 
     @torch.no_grad()
     def depose(
-        self, identity: torch.Tensor, faces, ramp: bool = True, fit: bool = False
+        self, identity: torch.Tensor, faces, ramp: bool = True, fit: bool = False, learnt=None
     ) -> torch.Tensor:
         """Identity meshes ``(B, V, 3)`` turned into the neutral pose, where one is known.
 
@@ -627,6 +605,12 @@ class BaseResidual(Generator):
         poses are fitted only by a model trained for it (``base_rotations`` ``"fitted"``,
         :meth:`_depose_poses`): a network trained on the de-poser's poses reads fitted
         ones worse on keyframed motions (``docs/training/README.md``).
+
+        ``learnt``: the :attr:`deposer` network as a function ``learnt(ring (B, V, 3),
+        faces, reference (V, 3)) -> (B, V, 3)``, which answers the rings' builds in the
+        reference's pose; this module runs no network but its own, so the caller that
+        runs networks (:func:`sst_core.transfer.deposer_run`) gives it. Needed only by a
+        model with a de-poser, for identities found to be posed.
         """
         faces = torch.as_tensor(faces, dtype=torch.int64)
         reference = self.reference_for(faces.cpu().numpy(), identity.shape[1])
@@ -671,16 +655,16 @@ class BaseResidual(Generator):
             posed = torch.as_tensor([row for row in posed.tolist() if row not in fitted])
         out = given + weight[:, None, None] * (deposed - given)
         if self.deposer is not None and len(posed):  # neutral identities skip the network
-            from sst_core.transfer import deform_world, prepare_identity  # imports this module
-
-            pose = torch.tensor(np.asarray(reference), dtype=identity.dtype, device=identity.device)
-            pose = pose[None].expand(len(posed), -1, -1)
+            if learnt is None:
+                raise ValueError(
+                    "this model de-poses by its de-poser network: pass learnt "
+                    "(sst_core.transfer runs it)"
+                )
             # the de-poser reads an identity as this method leaves it (its own depose, the
             # same computation, is how it was trained), so it is given as neutral
             ring = out[posed].to(dtype=identity.dtype, device=identity.device)
-            prepared = prepare_identity(self.deposer, ring, faces.to(identity.device), neutral=True)
-            learnt = deform_world(self.deposer, pose, prepared).cpu().double()
-            deposed[posed] = onto_given(learnt, posed)
+            learnt_mesh = learnt(ring, faces.to(identity.device), reference).cpu().double()
+            deposed[posed] = onto_given(learnt_mesh, posed)
             out = given + weight[:, None, None] * (deposed - given)
         return out.to(dtype=identity.dtype, device=identity.device)
 

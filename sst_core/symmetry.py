@@ -30,6 +30,9 @@ import functools
 import numpy as np
 import torch
 
+from sst_core.frames import identity_frame
+from sst_core.topology import anny_reference, faces_digest
+
 # a topology is taken as symmetric when every reference vertex, reflected, lands this
 # close to a vertex; anny's topologies: 0.41 mm (12,272 vertices), 0.35 mm (1,229)
 SYMMETRY_TOLERANCE_M = 0.002
@@ -80,11 +83,8 @@ def topology_mirror_map(faces, n_vertices: int, reference=None) -> np.ndarray | 
 
     ``reference`` is the topology's neutral reference body, ``(V, 3)``, where the caller
     has it (a model's :meth:`~sst_core.residual.BaseResidual.reference_for`, read from
-    its checkpoint); else anny's own is built (:func:`sst_core.residual.anny_reference`).
+    its checkpoint); else anny's own is built (:func:`sst_core.topology.anny_reference`).
     """
-    from sst_core.frames import identity_frame
-    from sst_core.residual import anny_reference, faces_digest
-
     if reference is None:
         reference = anny_reference(faces_digest(faces), n_vertices)
     if reference is None:

@@ -129,7 +129,7 @@ def prepare_identity(
     if fit is None:
         fit = getattr(model, "fit_anny", False)
     if getattr(model, "reads_base", False) and not neutral:
-        identity = model.depose(identity, faces_t, fit=fit)
+        identity = model.depose(identity, faces_t, fit=fit, learnt=deposer_run(model))
         given, neutral = identity, True  # the mirror image is the de-posed one's
     frame = identity_frame(identity)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)
@@ -147,6 +147,26 @@ def prepare_identity(
             prepared.mirrored = prepare_identity(model, image, faces, neutral, False, fit)
             prepared.twin = twin
     return prepared
+
+
+def deposer_run(model) -> Callable | None:
+    """A model's de-poser network as the function its de-posing steps are given, or None.
+
+    ``run(ring (B, V, 3), faces, reference (V, 3)) -> (B, V, 3)``: the de-poser reads each
+    ring as its identity (as neutral: it was trained on meshes as
+    :meth:`~sst_core.residual.BaseResidual.depose` leaves them) and the reference body as
+    its pose, and answers the rings' builds in the reference's pose.
+    """
+    deposer = getattr(model, "deposer", None)
+    if deposer is None:
+        return None
+
+    def run(ring: torch.Tensor, faces, reference) -> torch.Tensor:
+        pose = torch.tensor(np.asarray(reference), dtype=ring.dtype, device=ring.device)
+        pose = pose[None].expand(len(ring), -1, -1)
+        return deform_world(deposer, pose, prepare_identity(deposer, ring, faces, neutral=True))
+
+    return run
 
 
 @dataclasses.dataclass
@@ -201,7 +221,8 @@ def prepare_source(
         fit = getattr(model, "fit_anny", False)
     frames = frames.detach().cpu().double()
     canonical = identity_frame(frames).to_canonical(frames).numpy()  # (K, V, 3)
-    source = PreparedSource(model.source_rest(canonical, prepared.faces, fit=fit))
+    rest = model.source_rest(canonical, prepared.faces, fit=fit, learnt=deposer_run(model))
+    source = PreparedSource(rest)
     if prepared.mirrored is not None and source.rest is not None:
         image = mirror_image(torch.as_tensor(source.rest)[None], prepared.twin)  # (1, V, 3)
         source.mirrored = PreparedSource(identity_frame(image).to_canonical(image)[0].numpy())
@@ -224,8 +245,12 @@ def deform_world(
     frame = pose_frame(pose, prepared.canonical)
     inputs = canonical_inputs(pose, frame, prepared.faces)
     if getattr(model, "reads_base", False):
-        rest = None if source is None else source.rests(len(pose))
-        inputs = model.with_base(inputs, prepared.canonical, prepared.faces, rest=rest)
+        if source is None:  # each frame de-posed on its own
+            learnt = deposer_run(model)
+            inputs = model.with_base(inputs, prepared.canonical, prepared.faces, learnt=learnt)
+        else:
+            rest = source.rests(len(pose))
+            inputs = model.with_base(inputs, prepared.canonical, prepared.faces, rest=rest)
     # the fused path computes exactly the deform of the paper's Generator and of the
     # shipped BaseResidual (tested to 1e-5 m), without autograd; other subclasses that
     # override deform (the absolute-output ablation) take their own

@@ -11,7 +11,7 @@ import re
 from pathlib import Path
 
 from sst_core.errors import InputError
-from sst_viewer.frames.cache import FrameCache
+from sst_viewer.frames.cache import FrameCache, frame_digest
 from sst_viewer.frames.compute import MethodTrack, model_frames, output_folder_frames
 from sst_viewer.loader import Inputs
 
@@ -90,18 +90,17 @@ def method_track(
         source = spec.source
     else:
         model = load_model(spec.checkpoint)
-        if spec.mirror:
-            model.mirror_average = True
+        mirror = spec.mirror or getattr(model, "mirror_average", False)
         fits = getattr(model, "fit_anny", False) and spec.fit
-        if hasattr(model, "fit_anny"):
-            model.fit_anny = fits
         # the mirror average and the fitted de-posing are other outputs of the same
-        # weights: other caches
-        fingerprint = model.checkpoint.sha256 + (":mirror" if spec.mirror else "")
+        # weights, and every frame reads the moving body prepared from frame 0: other caches
+        fingerprint = model.checkpoint.sha256 + (":mirror" if mirror else "")
         fingerprint += ":fit" if fits else ""
+        fingerprint += ":source " + frame_digest(inputs.poses.take([0])[0])
         cache = FrameCache(cache_dir, inputs.identity, inputs.faces, fingerprint)
         verts = model_frames(model, inputs.identity, inputs.faces, inputs.poses,
-                             batch_size=batch_size, cache=cache, name=spec.name)
+                             batch_size=batch_size, cache=cache, name=spec.name,
+                             mirror=mirror, fit=fits)
         source = f"{spec.source}, step {model.checkpoint.step:,}"
         source += ", mirror average" if spec.mirror else ""
     return MethodTrack.of(spec.name, source, verts, inputs.reference, inputs.faces)

@@ -433,7 +433,7 @@ def test_depose_leaves_an_unknown_topology_as_given(tiny_corpus):
 
 def test_exported_residual_checkpoint_carries_its_neutral_reference(tiny_corpus, tmp_path):
     from sst_core.checkpoint import export_checkpoint, save_checkpoint
-    from sst_core.residual import anny_reference, faces_digest
+    from sst_core.topology import anny_reference, faces_digest
 
     corpus = Corpus(tiny_corpus)
     model = _model()

@@ -43,6 +43,11 @@ def _digest(*arrays, text: str = "") -> str:
     return h.hexdigest()
 
 
+def frame_digest(vertices: np.ndarray) -> str:
+    """A short digest of one frame's vertices (a sequence's frame 0 in a fingerprint)."""
+    return _digest(vertices)[:16]
+
+
 @functools.lru_cache(maxsize=1)
 def code_digest() -> str:
     """SHA-256 of ``sst_core``'s sources and anny's version: what turns weights into outputs."""

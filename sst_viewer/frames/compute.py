@@ -60,17 +60,20 @@ def model_frames(
     name: str = "",
     neutral: bool = False,
     mirror: bool | None = None,
+    fit: bool | None = None,
 ) -> LazyFrames:
     """A model's output per input frame, from the disk cache where it was computed before.
 
-    The identity's modulations are computed once, on the first frame asked for; frames
+    The identity and the moving body (:func:`sst_core.transfer.prepare_source`, from
+    frame 0) are prepared once, on the first frame asked for that is not cached; frames
     then go through :func:`sst_core.transfer.deform_world` ``batch_size`` at a time, and
     each finished frame is written to ``cache`` at once. ``neutral``: the identity is
-    known to be in the neutral pose; ``mirror``: average with the mirror images' answers
-    (None: as the model's checkpoint says; :func:`sst_core.transfer.prepare_identity`).
-    A ``cache`` must be one of the same ``mirror`` (its fingerprint says so).
+    known to be in the neutral pose; ``mirror``: average with the mirror images' answers;
+    ``fit``: fit anny to a posed identity and to the moving body (None for both: as the
+    model's checkpoint says; :func:`sst_core.transfer.prepare_identity`). A ``cache``
+    must be one of the same ``mirror``, ``fit`` and frame 0 (its fingerprint says so).
     """
-    from sst_core.transfer import deform_world, prepare_identity
+    from sst_core.transfer import deform_world, prepare_identity, prepare_source
 
     prepared = []  # filled on first use, under the LazyFrames lock
 
@@ -88,11 +91,13 @@ def model_frames(
         if todo and not prepared:
             model.eval()
             ident = torch.from_numpy(np.ascontiguousarray(identity, dtype=np.float32))[None]
-            prepared.append(prepare_identity(model, ident, faces, neutral=neutral, mirror=mirror))
+            ident = prepare_identity(model, ident, faces, neutral=neutral, mirror=mirror, fit=fit)
+            first = torch.from_numpy(np.ascontiguousarray(poses.take([0])))  # (1, V, 3)
+            prepared.extend([ident, prepare_source(model, first, ident, fit=fit)])
         for start in range(0, len(todo), batch_size):
             chunk = todo[start : start + batch_size]
             batch = torch.from_numpy(np.ascontiguousarray(pose[chunk]))  # (b, V, 3)
-            out[chunk] = deform_world(model, batch, prepared[0]).float().numpy()
+            out[chunk] = deform_world(model, batch, *prepared).float().numpy()
             if cache is not None:
                 for j in chunk:
                     cache.save(pose[j], out[j])
