@@ -1,8 +1,9 @@
-"""Generator and discriminator losses of the paper, one family per module."""
+"""The paper's losses, one family per module, and the objectives that weigh them."""
 
 from .adversarial import discriminator_loss, generator_adversarial_loss
 from .distance import distance_loss
 from .edge import edge_loss
+from .objectives import generator_losses, npt_losses
 from .reconstruction import reconstruction_loss
 from .weights import LossWeights
 
@@ -12,5 +13,7 @@ __all__ = [
     "distance_loss",
     "edge_loss",
     "generator_adversarial_loss",
+    "generator_losses",
+    "npt_losses",
     "reconstruction_loss",
 ]

@@ -1,0 +1,157 @@
+"""The training batches a run draws, and the state that draws them again after a resume.
+
+A :class:`BatchSource` samples triplets from the corpus, turns them into a task's
+triplets, builds their whole-mesh inputs (:func:`sst_core.batches.whole_inputs`: frames,
+normals, de-posed identities, a model's base) and cuts a vertex subset
+(:func:`sst_core.batches.cut_batch`). A model that reads a geometric base spends a numpy
+fit per triplet, so its batches are drawn one step ahead in a second thread, with a torch
+generator of their own; the state saved is the one before the batch drawn ahead, which a
+resumed run draws again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import torch
+
+from sst_core.batches import Batch, WholeBatch, cut_batch, whole_inputs
+from sst_core.corpus import Corpus, Triplets
+from sst_core.geometry import mesh_edges
+from sst_core.train_config import TrainConfig
+
+
+def posing_bodies(triplets: Triplets) -> Triplets:
+    """``triplets`` with each posing body (in its frame) given as the posed identity."""
+    return dataclasses.replace(
+        triplets,
+        identity=triplets.pose,
+        target=triplets.source,
+        identity_motion=triplets.motion,
+        identity_frame=triplets.frame,
+    )
+
+
+class BatchSource:
+    """Draws one run's batches; :meth:`state` and :meth:`load_state` resume it exactly.
+
+    Parameters
+    ----------
+    config : TrainConfig
+        The run (``task``, ``batch``, the shares, ``max_vertices``, ``seed``).
+    corpus : Corpus
+        The training corpus.
+    generator : torch.nn.Module
+        The model being trained (unwrapped): whether it reads a base, de-poses its
+        identities or pools its pose decides what a batch holds.
+    device : torch.device
+        Where a batch's tensors go.
+    rank : int
+        This process's rank (each rank draws its own triplets).
+    torch_rng : torch.Generator
+        The trainer's generator, which cuts the subsets of batches drawn inline (the
+        distance loss draws from it too).
+    """
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        corpus: Corpus,
+        generator: torch.nn.Module,
+        device: torch.device,
+        rank: int,
+        torch_rng: torch.Generator,
+    ):
+        self.config, self.corpus, self.device = config, corpus, device
+        self.edges = mesh_edges(corpus.faces)
+        self.faces = torch.as_tensor(corpus.faces) if config.normals else None
+        self.pools_pose = generator.pools_pose
+        reads_base = getattr(generator, "reads_base", False)
+        self.base = generator.with_base if reads_base else None
+        self.depose = generator.depose if reads_base else None  # as inference de-poses
+        # a "fitted" base reads the poses' true neutral meshes (anny's fit stands in for
+        # them at inference)
+        self.true_rests = reads_base and generator.config.base_rotations == "fitted"
+        self.neutral_reference = None  # the de-posing task's pose, (1, V, 3): see deposing
+        if config.task == "depose":
+            reference = generator.reference_for(corpus.faces, corpus.n_vertices)
+            if reference is None:
+                raise ValueError("the de-posing task needs a topology with a known reference body")
+            self.neutral_reference = torch.as_tensor(reference, dtype=torch.float32)[None]
+        self.rng = np.random.default_rng([config.seed, rank])
+        self.torch_rng = torch_rng
+        self.batch_rng = torch.Generator().manual_seed(config.seed * 1000 + 500 + rank)
+        self._prefetch = ThreadPoolExecutor(1) if self.base is not None else None
+        self._next = None  # the batch drawn ahead, a future
+        self._pending = None  # the draw state before it
+
+    def next(self) -> Batch:
+        """The next step's batch (and, drawing ahead, the one after it started)."""
+        if self._prefetch is None:
+            return self.draw(self.torch_rng)
+        batch = (self._next or self._prefetch.submit(self.draw, self.batch_rng)).result()
+        self._pending = self._draw_state()  # what the batch drawn ahead starts from
+        self._next = self._prefetch.submit(self.draw, self.batch_rng)
+        return batch
+
+    def draw(self, generator: torch.Generator) -> Batch:
+        """Sample training triplets and cut their batch, its subsets drawn from ``generator``."""
+        return cut_batch(
+            self.draw_whole(), self.edges, self.config.max_vertices, generator, self.device,
+            self.pools_pose,
+        )  # fmt: skip
+
+    def draw_whole(self) -> WholeBatch:
+        """Sample training triplets: their whole-mesh inputs (:func:`whole_inputs`)."""
+        cfg = self.config
+        if cfg.task == "depose":  # the posing bodies, de-posed fully as the base de-poses
+            sampled = self.corpus.sample("train", cfg.batch, self.rng, 0.0, cfg.random_share)
+            triplets = self.deposing(posing_bodies(sampled))
+            depose = functools.partial(self.depose, ramp=False)
+        else:
+            triplets = self.corpus.sample(
+                "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share
+            )
+            depose = self.depose
+        if self.true_rests:
+            rest = self.corpus.neutral(triplets.source).to(triplets.pose.dtype)
+            triplets = dataclasses.replace(triplets, pose_rest=rest)
+        return whole_inputs(triplets, self.faces, self.base, depose)
+
+    def deposing(self, triplets: Triplets) -> Triplets:
+        """Triplets of the de-posing task (``TrainConfig.task``) from posed identities."""
+        pose = self.neutral_reference.to(triplets.pose.dtype)
+        return dataclasses.replace(
+            triplets,
+            pose=pose.expand(len(triplets.target), -1, -1).contiguous(),
+            gt=self.corpus.neutral(triplets.target).to(triplets.pose.dtype),
+        )
+
+    def _draw_state(self) -> dict:
+        return {"numpy": self.rng.bit_generator.state, "batch_torch": self.batch_rng.get_state()}
+
+    def state(self) -> dict:
+        """What :meth:`load_state` needs to draw the same batches from here on.
+
+        Returns
+        -------
+        dict
+            ``{"numpy": ..., "batch_torch": ...}``; a batch drawn ahead and not yet used
+            is drawn again after a resume, so the state is the one before it.
+        """
+        return dict(self._pending or self._draw_state())
+
+    def load_state(self, state: dict) -> None:
+        """Go on from a :meth:`state` (a checkpoint's ``rng`` entry of this rank)."""
+        self.rng.bit_generator.state = state["numpy"]
+        if "batch_torch" in state:
+            self.batch_rng.set_state(state["batch_torch"])
+
+    def close(self) -> None:
+        """Stop the thread that draws ahead."""
+        if self._prefetch is not None:
+            self._prefetch.shutdown(wait=True, cancel_futures=True)
+            self._prefetch, self._next = None, None
