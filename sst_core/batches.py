@@ -3,8 +3,8 @@
 Every batch is in canonical frames (:mod:`sst_core.frames`), computed on whole meshes
 before a vertex subset is cut, so training sees what inference sees. The whole-mesh part
 (:func:`whole_inputs`: frames, normals, de-posed identities, a model's base) is what a
-step waits for; the cut (:func:`cut_batch`) is cheap, so one drawn batch can serve several
-steps (``TrainConfig.echo``).
+step waits for; the cut (:func:`cut_batch`) is cheap. :mod:`sst_core.batch_source` draws
+a run's batches with them.
 """
 
 from __future__ import annotations

@@ -38,7 +38,8 @@ from sst_core.atomic import atomic_write_bytes
 from sst_core.checkpoint import read_checkpoint
 from sst_core.corpus import Corpus, build_corpus
 from sst_core.errors import InputError
-from sst_core.train import TrainConfig, train
+from sst_core.train import train
+from sst_core.train_config import TrainConfig
 
 COARSE_TOPOLOGY = "notoes_collapse10pc"
 SECOND_SEED = ("proposed_with_d", "proposed_without_d")
@@ -77,7 +78,7 @@ class Budget:
 
 
 def method_overrides(method: str, budget: Budget, coarse_corpus: str) -> dict:
-    """The :class:`~sst_core.train.TrainConfig` fields that define a Table-1 method."""
+    """The :class:`~sst_core.train_config.TrainConfig` fields that define a Table-1 method."""
     table = {
         "proposed_with_d": {"method": "sst", "discriminator": True},
         "proposed_without_d": {"method": "sst", "discriminator": False},

@@ -15,17 +15,13 @@ import torch
 from sst_core.batches import edge_subset, make_batch
 from sst_core.checkpoint import load_checkpoint, read_checkpoint
 from sst_core.corpus import SPLITS, Corpus
+from sst_core.distributed import gather_objects
 from sst_core.errors import InputError
-from sst_core.losses import discriminator_loss
+from sst_core.losses import discriminator_loss, generator_losses
 from sst_core.metrics import rmse
 from sst_core.model import PRESETS, Generator
-from sst_core.train import (
-    TrainConfig,
-    Trainer,
-    gather_objects,
-    generator_losses,
-    learning_rate,
-)
+from sst_core.train import Trainer
+from sst_core.train_config import TrainConfig, learning_rate
 from sst_core.transfer import run_model
 
 
@@ -81,8 +77,9 @@ def test_gradient_reaches_every_parameter_of_g_and_d(tiny_corpus, tmp_path):
     t = Trainer(_config(tiny_corpus, tmp_path))
     t.train_step()  # the head starts at zero, which would block every gradient above it
     assert t.generator.head.weight.abs().max() > 0
-    triplets = t.corpus.sample("train", 2, t.rng)
-    batch = make_batch(triplets, t.edges, 128, t.torch_rng, t.device, t.faces)
+    source = t.batches
+    triplets = t.corpus.sample("train", 2, source.rng)
+    batch = make_batch(triplets, source.edges, 128, t.torch_rng, t.device, source.faces)
 
     t.g_opt.zero_grad(set_to_none=True)
     t.d_opt.zero_grad(set_to_none=True)
@@ -248,7 +245,7 @@ def _assert_same_records(a: list, b: list) -> None:
     ids=["ctrl-c saves the finished steps", "a crash resumes from the last checkpoint"],
 )
 def test_resume_after_an_interruption_gives_the_same_losses(tiny_corpus, tmp_path, stop, saved):
-    cfg = dict(steps=6, ckpt_every=3, keep_every=2, identity_posed=0.5)
+    cfg = dict(steps=6, ckpt_every=3, identity_posed=0.5)
     straight = tmp_path / "straight"
     Trainer(_config(tiny_corpus, straight, **cfg)).fit(progress=False)
 
@@ -270,71 +267,12 @@ def test_resume_after_an_interruption_gives_the_same_losses(tiny_corpus, tmp_pat
     a, b = _losses(straight), _losses(broken)
     assert [r["step"] for r in a] == [1, 2, 3, 4, 5, 6, 6]  # six steps, then validation
     _assert_same_records(a, b)
-    for name in ("last.pt", "step_000002.pt", "step_000004.pt", "step_000006.pt"):
-        assert (straight / name).is_file() and (broken / name).is_file(), name
+    for run in (straight, broken):  # one resumable state, no copies
+        assert [p.name for p in run.glob("*.pt")] == ["last.pt"]
     sa, sb = read_checkpoint(straight / "last.pt"), read_checkpoint(broken / "last.pt")
     for part in ("generator", "discriminator"):
         for k, v in sa[part].items():
             torch.testing.assert_close(sb[part][k], v, rtol=1e-6, atol=1e-7)
-
-
-@pytest.mark.parametrize("method", ["sst", "sst_residual"], ids=["drawn inline", "drawn ahead"])
-def test_echo_serves_each_drawn_batch_for_echo_steps(tiny_corpus, tmp_path, method):
-    trainer = Trainer(_config(tiny_corpus, tmp_path, method=method, echo=3))
-    draws = []
-    draw = trainer._draw_whole
-    trainer._draw_whole = lambda: draws.append(1) or draw()
-    wholes, batches = [], []
-    for _ in range(6):
-        batches.append(trainer._echoed_batch())
-        wholes.append(trainer._whole)
-    assert [w is wholes[0] for w in wholes] == [True] * 3 + [False] * 3
-    assert wholes[3] is wholes[5] and wholes[3] is not wholes[0]
-    if trainer._next is not None:  # one more drawn ahead where the model reads a base
-        trainer._next.result()
-    assert len(draws) == (3 if method == "sst_residual" else 2)
-    for batch, whole in zip(batches, wholes):  # each a subset of its whole batch's meshes
-        rows = [int(torch.cdist(g[None], whole.gt[0]).argmin()) for g in batch.gt[0]]
-        torch.testing.assert_close(whole.gt[0, rows], batch.gt[0])
-        torch.testing.assert_close(whole.identity[0, rows], batch.identity[0])
-    assert not torch.equal(batches[0].gt, batches[1].gt)  # another subset each step
-
-
-@pytest.mark.parametrize(
-    "method,echo,stop",
-    [("sst_residual", 2, 3), ("sst_residual", 3, 3), ("sst", 3, 2)],
-    ids=["mid-batch, drawn ahead", "at a batch's end", "mid-batch, drawn inline"],
-)
-def test_echo_resumes_exactly(tiny_corpus, tmp_path, method, echo, stop):
-    cfg = dict(method=method, echo=echo, identity_posed=0.5, ckpt_every=2)
-    straight, staged = tmp_path / "straight", tmp_path / "staged"
-    Trainer(_config(tiny_corpus, straight, **cfg)).fit(progress=False)
-    Trainer(_config(tiny_corpus, staged, stop_at=stop, **cfg)).fit(progress=False)
-    saved = read_checkpoint(staged / "last.pt")["rng"][0]
-    assert saved.get("echo_uses", 0) == stop % echo
-    Trainer(_config(tiny_corpus, staged, **cfg)).fit(resume=True, progress=False)
-    _assert_same_records(
-        [r for r in _losses(straight) if "rec" in r], [r for r in _losses(staged) if "rec" in r]
-    )
-    sa, sb = read_checkpoint(straight / "last.pt"), read_checkpoint(staged / "last.pt")
-    for k, v in sa["generator"].items():
-        torch.testing.assert_close(sb["generator"][k], v, rtol=1e-6, atol=1e-7)
-
-
-def test_echo_below_one_is_refused(tiny_corpus, tmp_path):
-    with pytest.raises(InputError, match="--echo: must be at least 1, got 0"):
-        _config(tiny_corpus, tmp_path, echo=0).check()
-
-
-def test_stop_at_then_resume_follows_the_longer_runs_schedule(tiny_corpus, tmp_path):
-    straight, staged = tmp_path / "straight", tmp_path / "staged"
-    Trainer(_config(tiny_corpus, straight, steps=4, ckpt_every=2)).fit(progress=False)
-    Trainer(_config(tiny_corpus, staged, steps=4, ckpt_every=2, stop_at=2)).fit(progress=False)
-    assert read_checkpoint(staged / "last.pt")["step"] == 2
-    Trainer(_config(tiny_corpus, staged, steps=4, ckpt_every=2)).fit(resume=True, progress=False)
-    a, b = _losses(straight), _losses(staged)
-    _assert_same_records([r for r in a if "rec" in r], [r for r in b if "rec" in r])
-    assert [r["step"] for r in b if "val" in r] == [2, 4]  # validated where it stopped
 
 
 def test_resume_of_a_finished_run_does_nothing(tiny_corpus, tmp_path):
@@ -375,7 +313,7 @@ def test_gather_objects_returns_every_rank_and_keeps_its_tensors(tmp_path):
     store = torch.distributed.FileStore(str(tmp_path / "store"), 1)
     torch.distributed.init_process_group("gloo", store=store, rank=0, world_size=1)
     try:
-        state = {"numpy": np.random.default_rng(3).bit_generator.state, "echo_uses": 2}
+        state = {"numpy": np.random.default_rng(3).bit_generator.state, "step": 2}
         gathered, kept = gather_objects(state, 1)
     finally:
         torch.distributed.destroy_process_group()
@@ -408,8 +346,8 @@ def test_training_on_cuda_with_bf16_autocast(tiny_corpus, tmp_path):
             "--context: lengths must be positive, ascending; got (0.05, 0.02)",
         ),
         (
-            ["--base-rotations", "learnt", "--depose"],
-            "--base-rotations: 'learnt' de-poses the pose by a de-poser: give --depose --deposer",
+            ["--base-rotations", "learnt"],
+            "--base-rotations: 'learnt' de-poses the pose by a de-poser: give --deposer",
         ),
     ],
 )
@@ -433,3 +371,27 @@ def test_trainer_checks_its_config(tiny_corpus, tmp_path):
     with pytest.raises(InputError, match="--log-every: must be at least 1, got 0"):
         Trainer(_config(tiny_corpus, tmp_path, log_every=0))
     assert not (tmp_path / "log.jsonl").exists()
+
+
+def test_every_option_has_a_help_line_and_the_removed_ones_are_gone(capsys):
+    from sst_core.cli.train import parser
+    from sst_core.train_config import REMOVED
+
+    p = parser()
+    for action in p._actions:
+        assert action.help and action.help.strip(), action.option_strings
+    flags = {flag for action in p._actions for flag in action.option_strings}
+    for name in REMOVED:
+        assert "--" + name.replace("_", "-") not in flags, name
+
+
+def test_a_config_of_an_earlier_run_reads_without_its_removed_options():
+    shipped = {  # the sixteenth fine-tune's train_config, as its checkpoint stores it
+        "corpus": "corpus", "method": "sst_residual", "identity_posed": 0.2, "depose": True,
+        "deposer": "docs/training/state/deposer.pt", "identity_poses": 32,
+        "pairs_per_pose": 2, "echo": 4, "mirror": 0.0, "depose_from": "identity",
+        "keep_every": 300, "stop_at": 0, "context": [0.025, 0.05], "weights": {"edge": 0.5},
+    }  # fmt: skip
+    config = TrainConfig.from_dict(shipped)
+    assert config.identity_posed == 0.2 and config.context == (0.025, 0.05)
+    assert config.deposer == "docs/training/state/deposer.pt"

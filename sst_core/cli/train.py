@@ -1,7 +1,12 @@
 """``sst-train``: train the generator (with or without the discriminator), resumable.
 
-Every :class:`~sst_core.train.TrainConfig` field is an option; ``--resume`` continues
-the run in ``--out`` from its last checkpoint. Multi-process::
+Every :class:`~sst_core.train_config.TrainConfig` field is an option; ``--resume``
+continues the run in ``--out`` from its last checkpoint. ``--recipe FILE`` runs a recipe's
+stages instead (:mod:`sst_core.recipe`), the options given beside it set in every stage::
+
+    sst-train --recipe recipes/shipped.toml --out runs/shipped
+
+Multi-process::
 
     torchrun --nproc_per_node 2 -m sst_core.cli.train --corpus corpus --out runs/ddp
 """
@@ -16,12 +21,13 @@ import signal
 import sys
 from pathlib import Path
 
-from sst_core.checkpoint import export_checkpoint, read_checkpoint
 from sst_core.cli.common import run
 from sst_core.corpus import Corpus
 from sst_core.model import PRESETS
+from sst_core.recipe import export_run, read_recipe, run_recipe
 from sst_core.residual import BASE_ROTATIONS
-from sst_core.train import DEPOSE_FROM, LOSS_KINDS, TASKS, TrainConfig, cli_flag, train
+from sst_core.train import train
+from sst_core.train_config import LOSS_KINDS, TASKS, TrainConfig, cli_flag
 
 
 def field_help(cls) -> dict:
@@ -45,40 +51,56 @@ def field_help(cls) -> dict:
     return helps
 
 
-def parser() -> argparse.ArgumentParser:
-    """The command line, generated from :class:`TrainConfig` (its docstring is the help)."""
+def parser(defaults: bool = True) -> argparse.ArgumentParser:
+    """The command line, generated from :class:`TrainConfig` (its docstring is the help).
+
+    Without ``defaults`` an option not given is absent from the parsed namespace: what
+    a recipe's stages take from the command line.
+    """
     p = argparse.ArgumentParser(
         prog="sst-train",
         description=__doc__.split("\n")[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    defaults = TrainConfig()
+    config = TrainConfig()
     helps = field_help(TrainConfig)
+    choices = {
+        "preset": list(PRESETS),
+        "loss": list(LOSS_KINDS),
+        "base_rotations": list(BASE_ROTATIONS),
+        "task": list(TASKS),
+    }
     for field in dataclasses.fields(TrainConfig):
         if field.name in ("weights", "discriminator", "amp"):
             continue
-        value = getattr(defaults, field.name)
-        kwargs = {
-            "preset": {"choices": list(PRESETS)},
-            "loss": {"choices": list(LOSS_KINDS)},
-            "base_rotations": {"choices": list(BASE_ROTATIONS)},
-            "task": {"choices": list(TASKS)},
-            "depose_from": {"choices": list(DEPOSE_FROM)},
-        }
-        kwargs = dict(kwargs.get(field.name, {}), help=helps.get(field.name, " ") or " ")
+        value = getattr(config, field.name)
+        kwargs = {"help": helps[field.name], "default": value if defaults else argparse.SUPPRESS}
+        if field.name in choices:
+            kwargs["choices"] = choices[field.name]
         flag = cli_flag(field.name)
         if isinstance(value, bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value, **kwargs)
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, **kwargs)
         elif isinstance(value, tuple):
-            p.add_argument(flag, type=float, nargs="*", metavar="M", default=value, **kwargs)
+            p.add_argument(flag, type=float, nargs="*", metavar="M", **kwargs)
         else:
-            p.add_argument(flag, type=type(value), default=value, **kwargs)
+            p.add_argument(flag, type=type(value), **kwargs)
     p.add_argument("--no-discriminator", action="store_true", help="the paper's variant without D")
     p.add_argument("--no-amp", action="store_true", help="no bf16 autocast on CUDA")
     for name in ("adversarial", "reconstruction", "edge", "distance"):
-        p.add_argument(f"--w-{name}", type=float, default=getattr(defaults.weights, name),
+        p.add_argument(f"--w-{name}", type=float, default=getattr(config.weights, name),
                        help=f"loss weight of the {name} term (the paper's by default)")  # fmt: skip
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument(
+        "--recipe",
+        metavar="FILE",
+        help="run a recipe's stages in OUT, resumably (recipes/shipped.toml: the shipped model)",
+    )
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        help="with --recipe: multiply every stage's budget (minutes and steps) by this",
+    )
     p.add_argument(
         "--export",
         metavar="PATH",
@@ -109,11 +131,6 @@ def config_from_args(args) -> TrainConfig:
     return config
 
 
-def run_deposer(source: Path) -> str:
-    """The de-poser a run trained with (its ``--deposer``), or empty."""
-    return read_checkpoint(source).get("train_config", {}).get("deposer", "")
-
-
 def _stop(signum, frame):
     raise KeyboardInterrupt  # a kill saves like Ctrl-C does
 
@@ -121,12 +138,18 @@ def _stop(signum, frame):
 def _main(argv) -> int:
     signal.signal(signal.SIGTERM, _stop)
     args = parser().parse_args(argv)
+    if args.recipe:
+        given = vars(parser(defaults=False).parse_args(argv))
+        fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"out", "corpus", "weights"}
+        overrides = {k: v for k, v in given.items() if k in fields}
+        corpus = given.get("corpus")
+        path = run_recipe(read_recipe(args.recipe), args.out, corpus, overrides, args.scale)
+        print(f"wrote {path}")
+        return 0
     if args.export:
-        source = Path(args.out) / "last.pt"
-        deposer = args.deposer or run_deposer(source)
-        path = export_checkpoint(
-            source, args.export, average=args.average, deposer=deposer,
-            mirror_average=args.mirror_average,
+        path = export_run(
+            Path(args.out) / "last.pt", args.export, args.deposer, args.average,
+            args.mirror_average,
         )  # fmt: skip
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
         return 0

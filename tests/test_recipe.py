@@ -1,0 +1,109 @@
+"""The shipped recipe (recipes/shipped.toml) end to end at a tiny budget, and its checks."""
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sst_core.checkpoint import load_checkpoint, read_checkpoint
+from sst_core.cli.train import main
+from sst_core.corpus import Corpus
+from sst_core.errors import InputError
+from sst_core.recipe import read_recipe, stage_config
+from sst_core.residual import BaseResidual
+from sst_core.transfer import transfer
+
+SHIPPED = Path(__file__).resolve().parents[1] / "recipes" / "shipped.toml"
+
+
+def _tiny(steps: int) -> list:
+    """Every stage at a tiny budget: the tiny preset, ``steps`` steps, a few vertices."""
+    return ["--preset", "tiny", "--steps", str(steps), "--minutes", "0", "--batch", "2",
+            "--max-vertices", "128", "--dist-vertices", "64", "--warmup", "1",
+            "--val-every", "1000", "--val-triplets", "2", "--ckpt-every", "1",
+            "--log-every", "1", "--threads", "1"]  # fmt: skip
+
+
+def _steps(run: Path, stage: str) -> list:
+    lines = (run / stage / "log.jsonl").read_text().splitlines()
+    return [r["step"] for r in map(json.loads, lines) if "rec" in r]
+
+
+def test_the_shipped_recipe_lists_every_stage_each_from_an_earlier_one(tmp_path):
+    recipe = read_recipe(SHIPPED)
+    assert [name for name, _ in recipe.stages] == ["deposer", "generator", "finetune"]
+    assert (recipe.export_stage, recipe.export_path) == ("finetune", "sst_pretrained.pt")
+    assert recipe.corpus.topology == "notoes" and recipe.corpus.seed == 0
+    configs = {name: stage_config(v, name, tmp_path, "corpus") for name, v in recipe.stages}
+    for config in configs.values():
+        config.check()
+    assert configs["deposer"].task == "depose" and not configs["deposer"].init
+    assert configs["generator"].init == ""  # from scratch, but for the frozen de-poser
+    assert configs["generator"].deposer == str(tmp_path / "deposer" / "last.pt")
+    assert configs["finetune"].init == str(tmp_path / "generator" / "last.pt")
+    shipped = read_checkpoint(SHIPPED.parents[1] / "sst_core" / "assets" / "sst_pretrained.pt")
+    for key in ("base_rotations", "context", "normals"):  # the shipped model's design
+        assert list(np.atleast_1d(getattr(configs["finetune"], key))) == list(
+            np.atleast_1d(shipped["model_config"][key])
+        ), key
+    assert shipped["deposer"]["model_config"]["base_rotations"] == configs["deposer"].base_rotations
+    half = stage_config(dict(recipe.stages)["finetune"], "finetune", tmp_path, "corpus", 0.5)
+    assert (half.minutes, half.steps) == (35.0, 15000)  # --scale 0.5
+
+
+@pytest.mark.slow
+def test_the_shipped_recipe_runs_end_to_end_resumably_at_a_tiny_budget(
+    tiny_corpus, tmp_path, capsys
+):
+    run = tmp_path / "shipped"
+    argv = ["--recipe", str(SHIPPED), "--out", str(run), "--corpus", str(tiny_corpus)]
+    assert main(argv + _tiny(2)) == 0
+    model_path = run / "sst_pretrained.pt"
+    assert capsys.readouterr().out.strip() == f"wrote {model_path}"
+    for stage in ("deposer", "generator", "finetune"):  # one resumable state per stage
+        assert [p.name for p in (run / stage).glob("*.pt")] == ["last.pt"]
+        assert _steps(run, stage) == [1, 2]
+    finetune = read_checkpoint(run / "finetune" / "last.pt")["train_config"]
+    assert finetune["init"] == str(run / "generator" / "last.pt") and finetune["threads"] == 1
+    # the model loads from the file alone, with its de-poser, and transfers
+    model = load_checkpoint(model_path)
+    assert isinstance(model, BaseResidual) and isinstance(model.deposer, BaseResidual)
+    assert model.config.base_rotations == "fitted" and model.config.context == (0.025, 0.05)
+    corpus = Corpus(tiny_corpus)
+    t = corpus.eval_triplets("val_unseen_identity", 2)
+    out = transfer(model, t.identity[0].numpy(), t.pose.numpy(), faces=corpus.faces)
+    assert out.shape == tuple(t.pose.shape) and np.isfinite(out).all()
+
+    # rerun: every stage finished, nothing trains again
+    stamps = {p: p.stat().st_mtime_ns for p in run.glob("*/last.pt")}
+    assert main(argv + _tiny(2)) == 0
+    assert {p: p.stat().st_mtime_ns for p in run.glob("*/last.pt")} == stamps
+    # a larger budget: each stage goes on from its own last.pt, its log without repeats
+    assert main(argv + _tiny(3)) == 0
+    for stage in ("deposer", "generator", "finetune"):
+        assert _steps(run, stage) == [1, 2, 3]
+        assert read_checkpoint(run / stage / "last.pt")["step"] == 3
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[[stage]]\nname = 'a'\ninit = 'stage:b'\n[[stage]]\nname = 'b'\n"
+         "[export]\nstage = 'b'\npath = 'm.pt'\n", "init must name an earlier stage"),
+        ("[[stage]]\nname = 'a'\ninit = 'runs/x/last.pt'\n[export]\nstage = 'a'\npath = 'm.pt'\n",
+         "init must name an earlier stage"),
+        ("[[stage]]\nname = 'a'\necho = 4\n[export]\nstage = 'a'\npath = 'm.pt'\n",
+         "unknown key(s) echo"),
+        ("[[stage]]\nname = 'a'\n[export]\nstage = 'z'\npath = 'm.pt'\n", "[export] needs"),
+        ("[defaults]\nlr = 1e-3\n", "no [[stage]]"),
+        ("[[stage]]\nname = 'a'\n[[stage]]\nname = 'a'\n", "needs a name of its own"),
+        ("stage = [", "not TOML"),
+    ],
+)  # fmt: skip
+def test_a_recipe_that_cannot_run_is_refused_in_one_line(tmp_path, text, message):
+    path = tmp_path / "recipe.toml"
+    path.write_text(text)
+    with pytest.raises(InputError, match=re.escape(message)):
+        read_recipe(path)
