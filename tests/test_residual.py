@@ -11,6 +11,7 @@ from torch import nn
 
 from sst_core import arap, residual
 from sst_core.arap import BODY_AREA_M2, PULL_LENGTH, ArapFit, RotationTransfer
+from sst_core.batch_source import posing_bodies
 from sst_core.batches import make_batch
 from sst_core.checkpoint import export_checkpoint, load_checkpoint, read_checkpoint
 from sst_core.cli import train as train_cli
@@ -169,14 +170,29 @@ def _config(corpus, out, **overrides) -> TrainConfig:
     return TrainConfig(**values)
 
 
+def _interrupted_at(trainer, step: int):
+    """``trainer`` with its ``train_step`` raising Ctrl-C once ``step`` steps are done."""
+    train_step = trainer.train_step
+
+    def interrupted():
+        if trainer.step == step:
+            raise KeyboardInterrupt
+        return train_step()
+
+    trainer.train_step = interrupted
+    return trainer
+
+
 def test_residual_training_saves_loads_and_resumes_exactly(tiny_corpus, tmp_path):
     straight, staged = tmp_path / "straight", tmp_path / "staged"
-    # de-posing the posed training identities, as the shipped run's third part does
-    trainer = Trainer(_config(tiny_corpus, straight, depose=True))
-    assert trainer.depose is not None
+    # the posed training identities are de-posed, as the model de-poses them at inference
+    trainer = Trainer(_config(tiny_corpus, straight))
+    assert trainer.batches.depose is not None
     trainer.fit(progress=False)
-    Trainer(_config(tiny_corpus, staged, stop_at=2, depose=True)).fit(progress=False)
-    Trainer(_config(tiny_corpus, staged, depose=True)).fit(resume=True, progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        _interrupted_at(Trainer(_config(tiny_corpus, staged)), 2).fit(progress=False)
+    assert read_checkpoint(staged / "last.pt")["step"] == 2
+    Trainer(_config(tiny_corpus, staged)).fit(resume=True, progress=False)
     a, b = read_checkpoint(straight / "last.pt"), read_checkpoint(staged / "last.pt")
     assert a["method"] == "sst_residual" and a["step"] == b["step"] == 4
     for k, v in a["generator"].items():  # the batch drawn ahead is drawn again on resume
@@ -189,59 +205,13 @@ def test_residual_training_saves_loads_and_resumes_exactly(tiny_corpus, tmp_path
     assert torch.isfinite(out).all()
 
 
-def test_kept_deposed_identities_are_the_deposed_meshes_computed_once(tiny_corpus, tmp_path):
-    trainer = Trainer(_config(tiny_corpus, tmp_path, depose=True, identity_poses=2, batch=4))
-    corpus = trainer.corpus
-    calls = []
-    depose = trainer.depose
-    trainer.depose = lambda meshes, faces: calls.append(len(meshes)) or depose(meshes, faces)
-    t = corpus.sample("train", 4, np.random.default_rng(0), 1.0, 0.5, identity_poses=2)
-    kept = trainer.kept_deposed(t)
-    assert (t.identity_motion >= 0).all() and calls == [1] * len(calls)
-    keys = set(zip(t.target.tolist(), t.identity_motion.tolist(), t.identity_frame.tolist()))
-    assert len(calls) == len(keys) == len(trainer._kept_deposed)  # one call per posed body
-    torch.testing.assert_close(kept.identity, depose(t.identity, corpus.faces))
-    assert torch.equal(kept.pose, t.pose) and torch.equal(kept.gt, t.gt)
-    before = len(calls)
-    assert torch.equal(trainer.kept_deposed(t).identity, kept.identity)
-    assert len(calls) == before  # read back, not computed again
-    # a drawn batch is the one make_batch builds with de-posing on the same triplets
-    trainer.rng = np.random.default_rng(1)
-    batch = trainer._draw(torch.Generator().manual_seed(0))
-    trainer.rng = np.random.default_rng(1)
-    cfg = trainer.config
-    again = corpus.sample("train", cfg.batch, trainer.rng, cfg.identity_posed, cfg.random_share, 2)
-    expected = make_batch(
-        again, trainer.edges, cfg.max_vertices, torch.Generator().manual_seed(0), "cpu",
-        trainer.faces, base=trainer.base, depose=depose,
-    )  # fmt: skip
-    torch.testing.assert_close(batch.identity, expected.identity)
-    torch.testing.assert_close(batch.pose, expected.pose)
-    posed = again.identity_motion >= 0
-    drawn = zip(again.target[posed], again.identity_motion[posed], again.identity_frame[posed])
-    assert posed.any() and all(tuple(map(int, k)) in trainer._kept_deposed for k in drawn)
-    trainer.close()
-    # and a run that keeps them resumes exactly
-    straight, staged = tmp_path / "straight", tmp_path / "staged"
-    Trainer(_config(tiny_corpus, straight, depose=True, identity_poses=2)).fit(progress=False)
-    Trainer(_config(tiny_corpus, staged, stop_at=2, depose=True, identity_poses=2)).fit(
-        progress=False
-    )
-    Trainer(_config(tiny_corpus, staged, depose=True, identity_poses=2)).fit(
-        resume=True, progress=False
-    )
-    a, b = read_checkpoint(straight / "last.pt"), read_checkpoint(staged / "last.pt")
-    for k, v in a["generator"].items():
-        torch.testing.assert_close(b["generator"][k], v, rtol=1e-6, atol=1e-7)
-
-
 def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, tmp_path):
     deposer_run, transfer_run = tmp_path / "deposer", tmp_path / "transfer"
     trainer = Trainer(_config(tiny_corpus, deposer_run, task="depose", val_every=2))
-    batch = trainer._draw(torch.Generator().manual_seed(0))
+    batch = trainer.batches.draw(torch.Generator().manual_seed(0))
     corpus = trainer.corpus
     reference = torch.as_tensor(trainer.generator.reference_for(corpus.faces, corpus.n_vertices))
-    triplets = trainer.deposing(corpus.sample("train", 2, np.random.default_rng(0), 1.0))
+    triplets = trainer.batches.deposing(corpus.sample("train", 2, np.random.default_rng(0), 1.0))
     torch.testing.assert_close(triplets.pose, reference[None].expand(2, -1, -1).float())
     torch.testing.assert_close(triplets.gt, corpus.neutral(triplets.target))
     assert (triplets.identity_motion >= 0).all()  # every identity is given in a pose
@@ -250,7 +220,6 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     trainer.close()
     records = [json.loads(line) for line in (deposer_run / "log.jsonl").read_text().splitlines()]
     val = [r["val"] for r in records if "val" in r][-1]
-    assert set(val) == {"depose_posed_identity"}
     assert 0 < val["depose_posed_identity"]["copy_rmse_m"] < 0.5
     Trainer(_config(tiny_corpus, transfer_run)).fit(progress=False)
     exported = tmp_path / "with_deposer.pt"
@@ -275,14 +244,14 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     # training with the de-poser in the loop: the posed training identities are de-posed
     # as the exported model de-poses them, and the de-poser's weights stay its own
     looped, deposer = tmp_path / "looped", str(deposer_run / "last.pt")
-    trainer = Trainer(_config(tiny_corpus, looped, depose=True, deposer=deposer))
+    trainer = Trainer(_config(tiny_corpus, looped, deposer=deposer))
     generator = trainer.generator
     assert isinstance(generator.deposer, BaseResidual)
     assert not any(k.startswith("deposer.") for k in generator.state_dict())
     alone = load_checkpoint(transfer_run / "last.pt")  # the same design, no de-poser
     assert len(list(generator.parameters())) == len(list(alone.parameters()))
     with torch.no_grad():
-        torch.testing.assert_close(trainer.depose(posed, corpus.faces), deposed)
+        torch.testing.assert_close(trainer.batches.depose(posed, corpus.faces), deposed)
     frozen = {id(p) for p in generator.deposer.parameters()}
     trained = [p for group in trainer.g_opt.param_groups for p in group["params"]]
     assert trained and not any(id(p) in frozen for p in trained)  # no optimiser sees it
@@ -294,33 +263,31 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     again = load_checkpoint(exported)
     with torch.no_grad():
         torch.testing.assert_close(again.depose(posed, corpus.faces), deposed)
-    for bad in (dict(depose=False), dict(task="depose")):
-        with pytest.raises(ValueError, match="serves --depose in the transfer task"):
-            Trainer(_config(tiny_corpus, tmp_path / "bad", deposer=deposer, **bad))
+    with pytest.raises(ValueError, match="serves a base-reading model's transfer"):
+        Trainer(_config(tiny_corpus, tmp_path / "bad", deposer=deposer, task="depose"))
 
 
 def test_deposing_task_learns_from_the_posing_bodies(tiny_corpus, tmp_path):
-    # --depose-from pose: the posing bodies, de-posed fully, as a learnt base de-poses
-    config = _config(tiny_corpus, tmp_path / "run", task="depose", depose_from="pose")
-    trainer = Trainer(dataclasses.replace(config, depose=True, val_every=2))
+    # the posing bodies, de-posed fully, as a learnt base de-poses
+    trainer = Trainer(_config(tiny_corpus, tmp_path / "run", task="depose", val_every=2))
     corpus = trainer.corpus
     t = corpus.sample("train", 3, np.random.default_rng(0), 0.0, 1.0)
-    bodies = trainer.deposing(trainer.posing_bodies(t))
+    bodies = trainer.batches.deposing(posing_bodies(t))
     torch.testing.assert_close(bodies.gt, corpus.neutral(t.source))
     np.testing.assert_array_equal(bodies.identity_motion, t.motion)
     torch.testing.assert_close(bodies.identity, t.pose)
     assert (bodies.pose == bodies.pose[:1]).all()  # the reference body, every row
     # the batch's bodies go through the model's own de-posing without the ramp
-    calls, depose = [], trainer.depose
+    calls, depose = [], trainer.batches.depose
 
     def recorded(mesh, faces, **options):
         calls.append(options)
         return depose(mesh, faces, **options)
 
-    trainer.depose = recorded
-    batch = trainer._draw(torch.Generator().manual_seed(0))
+    trainer.batches.depose = recorded
+    batch = trainer.batches.draw(torch.Generator().manual_seed(0))
     assert calls == [{"ramp": False}] and batch.pose.shape[-1] == 21
-    trainer.depose = depose
+    trainer.batches.depose = depose
     trainer.fit(progress=False)
     trainer.close()
     lines = (tmp_path / "run" / "log.jsonl").read_text().splitlines()
@@ -328,8 +295,6 @@ def test_deposing_task_learns_from_the_posing_bodies(tiny_corpus, tmp_path):
     assert set(val) == {"depose_posed_identity", "depose_unseen_motion", "depose_random_pose"}
     for split in val.values():
         assert 0 < split["rmse_m"] < 0.5 and 0 < split["copy_rmse_m"] < 0.5
-    with pytest.raises(InputError, match="--depose-from"):  # the transfer task has no use for it
-        _config(tiny_corpus, tmp_path / "bad", depose_from="pose").check()
 
 
 def test_rotation_transfer_iterations_refit_and_refuse_zero(tiny_corpus):
@@ -595,8 +560,6 @@ def test_pairs_sharing_a_pose_have_it_deposed_once(tiny_corpus):
     np.testing.assert_allclose(got[1], got[0], atol=1e-6)
     alone = learnt.deposed_pose(pose[2:], corpus.faces)
     np.testing.assert_allclose(got[2], alone[0], atol=1e-5)
-    with pytest.raises(InputError, match="--pairs-per-pose"):
-        _config(tiny_corpus, "unused", batch=3, pairs_per_pose=2).check()
 
 
 def test_deposed_poses_are_kept_for_the_same_pose_moved_or_turned(tiny_corpus):
@@ -749,22 +712,22 @@ def test_fitted_base_trains_on_the_poses_true_neutral_meshes(tiny_corpus, tmp_pa
     # from the corpus (which anny's fit stands in for at inference), not a de-posed pose
     deposer_run = tmp_path / "deposer"
     Trainer(_config(tiny_corpus, deposer_run, task="depose", steps=2)).fit(progress=False)
-    config = _config(tiny_corpus, tmp_path / "fitted", depose=True, base_rotations="fitted",
+    config = _config(tiny_corpus, tmp_path / "fitted", base_rotations="fitted",
                      deposer=str(deposer_run / "last.pt"), steps=2, val_every=2,
                      identity_posed=0.0)  # fmt: skip
     trainer = Trainer(config)
-    import sst_core.train as train_module
+    import sst_core.batch_source as batch_source
     from sst_core.frames import canonical_inputs, pose_frame
 
     seen = []
-    whole_inputs = train_module.whole_inputs
+    whole_inputs = batch_source.whole_inputs
 
     def spying(triplets, *args):
         seen.append(triplets)
         return whole_inputs(triplets, *args)
 
-    monkeypatch.setattr(train_module, "whole_inputs", spying)
-    whole = trainer._draw_whole()
+    monkeypatch.setattr(batch_source, "whole_inputs", spying)
+    whole = trainer.batches.draw_whole()
     corpus, t = trainer.corpus, seen[-1]
     torch.testing.assert_close(t.pose_rest, corpus.neutral(t.source))
     # the base channels are those of the rotations from the true neutral meshes
@@ -787,4 +750,4 @@ def test_fitted_base_trains_on_the_poses_true_neutral_meshes(tiny_corpus, tmp_pa
     neutral = corpus.neutral(v.source).double()
     np.testing.assert_allclose(kept, identity_frame(neutral).to_canonical(neutral), atol=1e-6)
     with pytest.raises(InputError, match="'fitted' de-poses the pose by a de-poser"):
-        _config(tiny_corpus, "unused", depose=True, base_rotations="fitted").check()
+        _config(tiny_corpus, "unused", base_rotations="fitted").check()

@@ -1,23 +1,19 @@
 """Mirror images: the twin maps of anny's topologies, mirrored training triplets, and the
 mirror-averaged transfer."""
 
-import dataclasses
 
 import numpy as np
 import pytest
 import torch
-from test_residual import _config  # the tiny residual run's settings
 from torch import nn
 
 from sst_core.body import Identity, get_body
 from sst_core.checkpoint import export_checkpoint, load_checkpoint, save_checkpoint
 from sst_core.corpus import Corpus
-from sst_core.errors import InputError
 from sst_core.frames import rotation_z
 from sst_core.model import PRESETS, ModelConfig
 from sst_core.residual import BaseResidual
 from sst_core.symmetry import mirror, mirror_map, topology_mirror_map
-from sst_core.train import TrainConfig, Trainer
 from sst_core.transfer import prepare_identity, run_model
 
 COARSE = ("notoes_collapse5pc", "notoes_collapse10pc")
@@ -130,29 +126,6 @@ def test_export_records_the_mirror_average_and_load_sets_it(tmp_path):
     assert load_checkpoint(averaged).mirror_average is True
     again = export_checkpoint(averaged, tmp_path / "again.pt")  # an export of an export
     assert load_checkpoint(again).mirror_average is False  # the flag is the export's choice
-
-
-def test_training_mirrors_a_share_of_whole_triplets_pose_groups_together(tiny_corpus, tmp_path):
-    shares = dict(mirror=0.5, pairs_per_pose=2)
-    config = _config(tiny_corpus, tmp_path, batch=8, steps=2, warmup=1, **shares)
-    trainer = Trainer(config)
-    t = trainer.corpus.sample("train", 8, np.random.default_rng(3), 0.5, 0.5, 0, 2)
-    out = trainer.mirrored(dataclasses.replace(t))
-    twin = trainer._twin
-    flipped = [bool((out.pose[b] != t.pose[b]).any()) for b in range(8)]
-    assert any(flipped) and not all(flipped)  # a share, with this draw
-    assert flipped[0::2] == flipped[1::2]  # the two pairs of a pose together
-    for b, is_flipped in enumerate(flipped):
-        for key in ("pose", "identity", "gt"):
-            want = mirror(getattr(t, key)[b], twin) if is_flipped else getattr(t, key)[b]
-            torch.testing.assert_close(getattr(out, key)[b], want)
-    trainer.fit(progress=False)  # and a run with mirrored triplets trains
-    assert trainer.step == 2
-
-
-def test_training_mirror_share_is_checked():
-    with pytest.raises(InputError, match="--mirror"):
-        TrainConfig(mirror=1.5).check()
 
 
 def _residual_checkpoint(path):
