@@ -40,7 +40,7 @@ from sst_core.train_config import TrainConfig
 
 STAGE_PREFIX = "stage:"  # an init or deposer that names an earlier stage's output
 FROM_STAGES = ("init", "deposer")  # the keys that may name one
-FIXED = ("out",)  # what a recipe may not set: the runner chooses it
+FIXED = ("out", "corpus")  # what a stage may not set: the runner chooses them
 
 
 @dataclasses.dataclass

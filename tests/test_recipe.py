@@ -96,6 +96,8 @@ def test_the_shipped_recipe_runs_end_to_end_resumably_at_a_tiny_budget(
          "init must name an earlier stage"),
         ("[[stage]]\nname = 'a'\necho = 4\n[export]\nstage = 'a'\npath = 'm.pt'\n",
          "unknown key(s) echo"),
+        ("[defaults]\ncorpus = 'c'\n[[stage]]\nname = 'a'\n[export]\nstage = 'a'\npath = 'm.pt'\n",
+         "unknown key(s) corpus"),
         ("[[stage]]\nname = 'a'\n[export]\nstage = 'z'\npath = 'm.pt'\n", "[export] needs"),
         ("[defaults]\nlr = 1e-3\n", "no [[stage]]"),
         ("[[stage]]\nname = 'a'\n[[stage]]\nname = 'a'\n", "needs a name of its own"),
