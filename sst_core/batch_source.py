@@ -97,6 +97,16 @@ class BatchSource:
         self._next = self._prefetch.submit(self.draw, self.batch_rng)
         return batch
 
+    def settle(self) -> None:
+        """Wait for the batch being drawn ahead.
+
+        Drawing runs the model's de-posing and base, whose caches (kept de-posed poses)
+        validation reads too: a validation beside a draw got results that differed from
+        run to run by about 1e-9 m; after the draw they are the same every time.
+        """
+        if self._next is not None:
+            self._next.result()
+
     def draw(self, generator: torch.Generator) -> Batch:
         """Sample training triplets and cut their batch, its subsets drawn from ``generator``."""
         return cut_batch(

@@ -128,6 +128,7 @@ class Trainer:
     @torch.no_grad()
     def validate(self) -> dict:
         """RMSE and Hausdorff (metres) on each split's first evaluation triplets."""
+        self.batches.settle()  # the model's caches are the batch thread's too
         self.generator.eval()
         count, report = self.config.val_triplets, {}
         if self.config.task == "depose":
