@@ -109,3 +109,13 @@ def test_a_recipe_that_cannot_run_is_refused_in_one_line(tmp_path, text, message
     path.write_text(text)
     with pytest.raises(InputError, match=re.escape(message)):
         read_recipe(path)
+
+
+def test_an_option_a_stage_cannot_take_is_refused_beside_a_recipe(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["--recipe", str(SHIPPED), "--out", str(out), "--w-edge", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        f"sst-train: error: {SHIPPED}: --w-edge is not a stage setting: set it in the recipe"
+    )
+    assert not out.exists()

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from sst_core.cli.common import run
 from sst_core.corpus import Corpus
+from sst_core.errors import InputError
 from sst_core.model import PRESETS
 from sst_core.recipe import export_run, read_recipe, run_recipe
 from sst_core.residual import BASE_ROTATIONS
@@ -84,12 +85,15 @@ def parser(defaults: bool = True) -> argparse.ArgumentParser:
             p.add_argument(flag, type=float, nargs="*", metavar="M", **kwargs)
         else:
             p.add_argument(flag, type=type(value), **kwargs)
-    p.add_argument("--no-discriminator", action="store_true", help="the paper's variant without D")
-    p.add_argument("--no-amp", action="store_true", help="no bf16 autocast on CUDA")
+    given = {} if defaults else {"default": argparse.SUPPRESS}
+    p.add_argument("--no-discriminator", action="store_true", help="the paper's variant without D",
+                   **given)  # fmt: skip
+    p.add_argument("--no-amp", action="store_true", help="no bf16 autocast on CUDA", **given)
     for name in ("adversarial", "reconstruction", "edge", "distance"):
-        p.add_argument(f"--w-{name}", type=float, default=getattr(config.weights, name),
-                       help=f"loss weight of the {name} term (the paper's by default)")  # fmt: skip
-    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+        p.add_argument(f"--w-{name}", type=float,
+                       help=f"loss weight of the {name} term (the paper's by default)",
+                       **(given or {"default": getattr(config.weights, name)}))  # fmt: skip
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt", **given)
     p.add_argument(
         "--recipe",
         metavar="FILE",
@@ -105,18 +109,20 @@ def parser(defaults: bool = True) -> argparse.ArgumentParser:
         "--export",
         metavar="PATH",
         help="do not train: write OUT/last.pt stripped for inference to PATH",
+        **given,
     )
     p.add_argument(
         "--average",
         metavar="CKPT",
         nargs="+",
-        default=(),
         help="with --export: average the generator's weights with these checkpoints'",
+        **(given or {"default": ()}),
     )
     p.add_argument(
         "--mirror-average",
         action="store_true",
         help="with --export: the model also runs its inputs' mirror images and averages",
+        **given,
     )
     return p
 
@@ -141,9 +147,13 @@ def _main(argv) -> int:
     if args.recipe:
         given = vars(parser(defaults=False).parse_args(argv))
         fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"out", "corpus", "weights"}
+        if other := sorted(set(given) - fields - {"out", "corpus", "recipe", "scale", "resume"}):
+            flag = "--" + other[0].replace("_", "-")
+            raise InputError(args.recipe, f"{flag} is not a stage setting: set it in the recipe")
         overrides = {k: v for k, v in given.items() if k in fields}
-        corpus = given.get("corpus")
-        path = run_recipe(read_recipe(args.recipe), args.out, corpus, overrides, args.scale)
+        path = run_recipe(
+            read_recipe(args.recipe), args.out, given.get("corpus"), overrides, args.scale
+        )
         print(f"wrote {path}")
         return 0
     if args.export:
