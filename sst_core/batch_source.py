@@ -22,6 +22,7 @@ from sst_core.batches import Batch, WholeBatch, cut_batch, whole_inputs
 from sst_core.corpus import Corpus, Triplets
 from sst_core.geometry import mesh_edges
 from sst_core.train_config import TrainConfig
+from sst_core.transfer import deposer_run
 
 
 def posing_bodies(triplets: Triplets) -> Triplets:
@@ -70,8 +71,11 @@ class BatchSource:
         self.faces = torch.as_tensor(corpus.faces) if config.normals else None
         self.pools_pose = generator.pools_pose
         reads_base = getattr(generator, "reads_base", False)
-        self.base = generator.with_base if reads_base else None
-        self.depose = generator.depose if reads_base else None  # as inference de-poses
+        # as inference de-poses: with the de-poser network attached to the generator then
+        self.base = functools.partial(_given_deposer, generator.with_base, generator)
+        self.depose = functools.partial(_given_deposer, generator.depose, generator)
+        if not reads_base:
+            self.base = self.depose = None
         # a "fitted" base reads the poses' true neutral meshes (anny's fit stands in for
         # them at inference)
         self.true_rests = reads_base and generator.config.base_rotations == "fitted"
@@ -165,3 +169,8 @@ class BatchSource:
         if self._prefetch is not None:
             self._prefetch.shutdown(wait=True, cancel_futures=True)
             self._prefetch, self._next = None, None
+
+
+def _given_deposer(method, generator, *args, **kwargs):
+    """``method(*args, **kwargs)`` given the generator's de-poser network as it is now."""
+    return method(*args, learnt=deposer_run(generator), **kwargs)

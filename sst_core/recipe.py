@@ -27,9 +27,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
-from pathlib import Path
-
 import tomllib
+from pathlib import Path
 
 from sst_core.checkpoint import export_checkpoint, read_checkpoint
 from sst_core.corpus import CorpusConfig, build_corpus

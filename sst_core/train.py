@@ -28,7 +28,7 @@ from sst_core.metrics import hausdorff_batch, rmse, rmse_canonical
 from sst_core.model import PRESETS, Discriminator
 from sst_core.plots import plot_curves
 from sst_core.train_config import TrainConfig, learning_rate
-from sst_core.transfer import predict
+from sst_core.transfer import deposer_run, predict
 from sst_core.warm_start import warm_start
 
 
@@ -161,7 +161,8 @@ class Trainer:
         de-poses a pose. ``copy_rmse_m`` is the rotation transfer's own error.
         """
         faces = self.corpus.faces
-        ring = self.generator.depose(t.identity, faces, ramp=ramp)
+        learnt = deposer_run(self.generator)
+        ring = self.generator.depose(t.identity, faces, ramp=ramp, learnt=learnt)
         deposed = dataclasses.replace(t, identity=ring)  # de-posed already: read as neutral
         preds, _ = predict(self.generator, deposed, 4, self.device, faces, neutral=True)
         return {

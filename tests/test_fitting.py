@@ -9,6 +9,7 @@ from sst_core.body import Garment, Identity, get_body
 from sst_core.fitting import can_fit, fit_anny, fit_anny_kept
 from sst_core.frames import identity_frame
 from sst_core.motions.library import get_motion, motion_names
+from sst_core.transfer import deposer_run
 
 TOPO = "notoes"
 # a build off anny's phenotype anchors, as the corpus's unseen identities are
@@ -158,19 +159,22 @@ def test_fitted_base_reads_the_pose_fitted_by_anny(posed_identity):
         vertices = torch.as_tensor(vertices).double()[None]
         return identity_frame(vertices).to_canonical(vertices).numpy()
 
-    fitted = model("fitted").deposed_pose(canonical(mesh), faces)
+    def deposed(m, poses):  # the base's de-posing, given the de-poser network
+        return m.deposed_pose(poses, faces, deposer_run(m))
+
+    fitted = deposed(model("fitted"), canonical(mesh))
     assert _canonical_rmse(fitted[0], neutral) < 0.003
-    learnt = model("learnt").deposed_pose(canonical(mesh), faces)
+    learnt = deposed(model("learnt"), canonical(mesh))
     assert _canonical_rmse(learnt[0], neutral) > 3 * _canonical_rmse(fitted[0], neutral)
     # the same pose moved and turned, fitted afresh, gives the same mesh
     turn = roma.rotvec_to_rotmat(torch.tensor([0.0, 0.0, -0.8])).numpy()
     moved = mesh @ turn.T + np.array([-0.4, 2.0, 0.3])
-    again = model("fitted").deposed_pose(canonical(moved)[0][None] @ turn.T, faces)
+    again = deposed(model("fitted"), canonical(moved)[0][None] @ turn.T)
     np.testing.assert_allclose(again, fitted, atol=1e-4)
     # without fitting, the learnt de-poser's answer
     plain = model("fitted")
     plain.fit_anny = False
-    np.testing.assert_allclose(plain.deposed_pose(canonical(mesh), faces), learnt, atol=1e-6)
+    np.testing.assert_allclose(deposed(plain, canonical(mesh)), learnt, atol=1e-6)
 
 
 def test_a_sequences_next_frame_starts_from_the_last_fit(monkeypatch):
@@ -202,6 +206,8 @@ def test_a_sequences_next_frame_starts_from_the_last_fit(monkeypatch):
     config = {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": "fitted"}
     model = BaseResidual(ModelConfig.from_dict(config)).eval()
     model.attach_deposer(BaseResidual(ModelConfig.from_dict({**config, "base_rotations": "pose"})))
-    out = model.deposed_pose(np.stack(canonical).astype(np.float64), get_body(TOPO).faces)
+    out = model.deposed_pose(
+        np.stack(canonical).astype(np.float64), get_body(TOPO).faces, deposer_run(model)
+    )
     assert starts == [False, True]
     assert _canonical_rmse(out[1], cold.neutral) < 5e-4

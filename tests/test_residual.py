@@ -23,7 +23,7 @@ from sst_core.metrics import rmse, rmse_centred
 from sst_core.model import PRESETS, ModelConfig
 from sst_core.residual import SIGNATURE_VERTICES, BaseResidual
 from sst_core.train import TrainConfig, Trainer, warm_start
-from sst_core.transfer import run_model
+from sst_core.transfer import deposer_run, run_model
 
 
 def _triplets(corpus_path, count=3):
@@ -229,13 +229,15 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     _, t = _triplets(tiny_corpus, 2)
     posed = corpus.pose_frames(t.target, t.motion, t.frame)  # identities in a pose of their own
     with torch.no_grad():
-        deposed = model.depose(posed, corpus.faces)
+        deposed = model.depose(posed, corpus.faces, learnt=deposer_run(model))
         plain = load_checkpoint(transfer_run / "last.pt").depose(posed, corpus.faces)
     assert deposed.shape == posed.shape and torch.isfinite(deposed).all()
     assert (deposed - plain).abs().max() > 1e-6  # the de-poser's correction is used
     neutral = corpus.neutral(t.target)  # below the ramp: never reaches the de-poser
     with torch.no_grad():
-        torch.testing.assert_close(model.depose(neutral, corpus.faces), neutral)
+        torch.testing.assert_close(
+            model.depose(neutral, corpus.faces, learnt=deposer_run(model)), neutral
+        )
     with pytest.raises(InputError, match="not a de-posing run"):  # a transfer run is refused
         export_checkpoint(transfer_run / "last.pt", exported, deposer=transfer_run / "last.pt")
     with pytest.raises(ValueError, match="base-reading model"):
@@ -262,7 +264,9 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     assert train_cli.main(["--out", str(looped), "--export", str(exported)]) == 0
     again = load_checkpoint(exported)
     with torch.no_grad():
-        torch.testing.assert_close(again.depose(posed, corpus.faces), deposed)
+        torch.testing.assert_close(
+            again.depose(posed, corpus.faces, learnt=deposer_run(again)), deposed
+        )
     with pytest.raises(ValueError, match="serves a base-reading model's transfer"):
         Trainer(_config(tiny_corpus, tmp_path / "bad", deposer=deposer, task="depose"))
 
@@ -508,12 +512,15 @@ def test_base_reading_learnt_rotations_reads_the_pose_deposed_by_the_deposer(tin
     with pytest.raises(ValueError, match="de-poser: none is attached"):
         learnt.deposed_pose(pose, corpus.faces)
     learnt.attach_deposer(_deposer())
+    run = deposer_run(learnt)
+    with pytest.raises(ValueError, match="pass learnt"):
+        learnt.deposed_pose(pose, corpus.faces)  # the de-poser is run by whoever is given it
     # the pose de-posed as an identity is (rotation transfer, then the de-poser), in its
     # own canonical frame, the frame the identity is read in
     with torch.no_grad():
-        deposed = learnt.depose(torch.as_tensor(pose, dtype=torch.float32), faces)
+        deposed = learnt.depose(torch.as_tensor(pose, dtype=torch.float32), faces, learnt=run)
     expected = identity_frame(deposed).to_canonical(deposed).double().numpy()
-    got = learnt.deposed_pose(pose, corpus.faces)
+    got = learnt.deposed_pose(pose, corpus.faces, run)
     np.testing.assert_allclose(got, expected, atol=1e-5)  # float32, batched alike
     by_transfer = _model(base_rotations="pose").deposed_pose(pose, corpus.faces)
     assert rmse(torch.as_tensor(got), torch.as_tensor(by_transfer)).min() > 1e-3  # it acts
@@ -521,9 +528,9 @@ def test_base_reading_learnt_rotations_reads_the_pose_deposed_by_the_deposer(tin
     # read as given): taken as neutral, it would give the base no rotation at all
     neutral = corpus.neutral(t.target)
     with torch.no_grad():
-        torch.testing.assert_close(learnt.depose(neutral, faces), neutral)
+        torch.testing.assert_close(learnt.depose(neutral, faces, learnt=run), neutral)
     mesh = identity_frame(neutral).to_canonical(neutral)
-    near = learnt.deposed_pose(mesh.double().numpy(), corpus.faces)
+    near = learnt.deposed_pose(mesh.double().numpy(), corpus.faces, run)
     assert rmse(torch.as_tensor(near), mesh.double()).min() > 1e-3
     # and the base reads its rotations from it
     with torch.no_grad():
@@ -555,10 +562,10 @@ def test_pairs_sharing_a_pose_have_it_deposed_once(tiny_corpus):
         return depose(mesh, faces, **options)
 
     learnt.depose = counted
-    got = learnt.deposed_pose(pose, corpus.faces)
+    got = learnt.deposed_pose(pose, corpus.faces, deposer_run(learnt))
     assert seen == [2]  # two distinct poses among three rows
     np.testing.assert_allclose(got[1], got[0], atol=1e-6)
-    alone = learnt.deposed_pose(pose[2:], corpus.faces)
+    alone = learnt.deposed_pose(pose[2:], corpus.faces, deposer_run(learnt))
     np.testing.assert_allclose(got[2], alone[0], atol=1e-5)
 
 
@@ -739,7 +746,8 @@ def test_fitted_base_trains_on_the_poses_true_neutral_meshes(tiny_corpus, tmp_pa
     pose = canonical_inputs(t.pose, frame, faces)
     expected = trainer.generator.with_base(pose, identity, faces, rest=rest)
     torch.testing.assert_close(whole.pose, expected, atol=1e-5, rtol=0)
-    learnt = trainer.generator.with_base(pose, identity, faces)  # de-posed by the de-poser
+    by_deposer = deposer_run(trainer.generator)
+    learnt = trainer.generator.with_base(pose, identity, faces, learnt=by_deposer)  # de-posed
     assert float((learnt[..., 6:9] - expected[..., 6:9]).norm(dim=-1).mean()) > 1e-4
     # validation reads the true neutral meshes too, kept for its poses
     trainer.fit(progress=False)
