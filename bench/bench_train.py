@@ -56,6 +56,7 @@ def worker(spec: dict) -> dict:
     """Time ``spec['repeats']`` training steps of one configuration in this process."""
     import torch
 
+    import sst_core.batch_source as batch_source
     import sst_core.train as train
 
     config = train.TrainConfig(
@@ -63,17 +64,17 @@ def worker(spec: dict) -> dict:
         max_vertices=spec["vertices"], steps=1000, warmup=1, threads=spec["threads"],
     )  # fmt: skip
     trainer = train.Trainer(config)
-    fixed = trainer.corpus.sample("train", config.batch, trainer.rng)
+    fixed = trainer.corpus.sample("train", config.batch, trainer.batches.rng)
     trainer.corpus.sample = lambda *args, **kwargs: fixed
     seen = []
-    make_batch = train.make_batch
+    cut_batch = batch_source.cut_batch
 
     def recording(*args, **kwargs):
-        batch = make_batch(*args, **kwargs)
+        batch = cut_batch(*args, **kwargs)
         seen.append(batch.pose.shape[1])
         return batch
 
-    train.make_batch = recording
+    batch_source.cut_batch = recording
     before = _rss_mb()
     Path("/proc/self/clear_refs").write_text("5")  # reset the peak-RSS high-water mark
     seconds = measure(trainer.train_step, warmup=1, repeats=spec["repeats"])

@@ -13,7 +13,9 @@ fresh process of its own, so that its peak memory is its own:
 Printed per row: the sequence's one-off cost (identity and body), the cost of each
 further frame, the total per frame, the peak resident memory of the process, and the
 ratio of the per-frame path's total per frame to the sequence path's. ``--accuracy``
-also prints both paths' RMSE against the ground truth on the rows that have it::
+also prints both paths' RMSE against the ground truth; ``--invariance`` instead moves
+and turns the demo's identity and first 6 frames and prints how far the output moves
+beyond the same shift or turn (max over vertices)::
 
     OMP_NUM_THREADS=2 python bench/bench_transfer.py --threads 2 [--per-frame-max 8]
 
@@ -96,6 +98,30 @@ def measure(size: str, path: str, n_frames: int, threads: int) -> dict:
     return result
 
 
+def invariance(n_frames: int = 6) -> None:
+    """The demo's identity and first frames moved and turned: the output's change beyond it."""
+    import roma
+
+    from sst_core.transfer import load_pretrained, transfer
+
+    identity, frames, _, faces = demo_meshes("12k")
+    frames = frames[:n_frames]
+    plain = transfer(load_pretrained(), identity, frames, faces=faces)
+    turn = roma.rotvec_to_rotmat(torch.tensor([0.0, 0.0, np.pi / 2])).numpy()
+    cases = {
+        "moved (0.5, -1.2, 0.3) m": (np.eye(3), np.array([0.5, -1.2, 0.3])),
+        "moved (-2.0, 0.7, -0.9) m": (np.eye(3), np.array([-2.0, 0.7, -0.9])),
+        "turned 90 deg about Z": (turn, np.zeros(3)),
+    }
+    for name, (rotation, shift) in cases.items():
+        # frames and identity moved alike; the identity's own place would not matter
+        out = transfer(load_pretrained(), identity @ rotation.T + shift,
+                       frames @ rotation.T + shift, faces=faces)
+        beyond = np.linalg.norm(out - (plain @ rotation.T + shift), axis=-1).max() * 1000
+        print(f"{name:<28} output change beyond it, max over vertices: {beyond:.4f} mm",
+              flush=True)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--threads", type=int, default=2)
@@ -104,8 +130,14 @@ def main() -> None:
     p.add_argument("--per-frame-max", type=int, default=None,
                    help="run the per-frame path on at most this many frames (extrapolated)")
     p.add_argument("--accuracy", action="store_true", help="print RMSE against the ground truth")
+    p.add_argument("--invariance", action="store_true",
+                   help="only: the demo moved and turned, the output's change beyond it")
     p.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.invariance:
+        torch.set_num_threads(args.threads)
+        invariance()
+        return
     if args.child:
         size, path, n, threads = args.child
         print(json.dumps(run_one(size, path, int(n), int(threads))))

@@ -265,8 +265,24 @@ def main() -> None:
 
         render_contact_sheet(args.out / "motions_contact_sheet.png")
     write_provenance(args.checkpoint, args.out / "MODEL.txt")
+    for name in ("motions_contact_sheet", "random_motions_contact_sheet", "explore_sweep"):
+        if (args.out / f"{name}.png").exists():
+            palette_png(args.out / f"{name}.png")
     for p in sorted(args.out.glob("*.png")) + sorted(args.out.glob("*.gif")):
         print(p)
+
+
+def palette_png(path: Path) -> None:
+    """Rewrite a large flat-shaded picture as a 256-colour PNG: half the bytes, same look.
+
+    The repository holds these pictures; the contact sheets' shading has few colours.
+    """
+    from PIL import Image
+
+    image = Image.open(path).convert("RGB")
+    image.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(
+        path, optimize=True
+    )
 
 
 def write_provenance(checkpoint, path: Path) -> None:

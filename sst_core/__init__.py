@@ -4,9 +4,16 @@ Headless by design: nothing here imports the viewer, pyvista or VTK.
 
 Examples
 --------
->>> import sst_core                                                # doctest: +SKIP
->>> model = sst_core.load_pretrained()                             # doctest: +SKIP
->>> out = sst_core.transfer(model, identity_vertices, pose_frames)  # (T, V, 3)  # doctest: +SKIP
+A moving body (a folder of frames in correspondence with the identity) takes the
+identity's build; the body is prepared once, then each frame costs about the network:
+
+>>> import sst_core
+>>> from sst_core.io import read_mesh, read_sequence                 # doctest: +SKIP
+>>> identity = read_mesh("identity.ply")                             # doctest: +SKIP
+>>> frames = read_sequence("seq/")                                   # doctest: +SKIP
+>>> model = sst_core.load_pretrained()                               # doctest: +SKIP
+>>> out = sst_core.transfer(model, identity.vertices, frames.vertices,
+...                         faces=identity.faces)  # (T, V, 3)       # doctest: +SKIP
 """
 
 from sst_core.checkpoint import load_checkpoint

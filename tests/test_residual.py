@@ -23,7 +23,8 @@ from sst_core.metrics import rmse, rmse_centred
 from sst_core.model import PRESETS, ModelConfig
 from sst_core.residual import SIGNATURE_VERTICES, BaseResidual
 from sst_core.train import TrainConfig, Trainer, warm_start
-from sst_core.transfer import deposer_run, run_model
+from sst_core.transfer import deposer_run as learnt_of
+from sst_core.transfer import run_model
 
 
 def _triplets(corpus_path, count=3):
@@ -229,14 +230,14 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     _, t = _triplets(tiny_corpus, 2)
     posed = corpus.pose_frames(t.target, t.motion, t.frame)  # identities in a pose of their own
     with torch.no_grad():
-        deposed = model.depose(posed, corpus.faces, learnt=deposer_run(model))
+        deposed = model.depose(posed, corpus.faces, learnt=learnt_of(model))
         plain = load_checkpoint(transfer_run / "last.pt").depose(posed, corpus.faces)
     assert deposed.shape == posed.shape and torch.isfinite(deposed).all()
     assert (deposed - plain).abs().max() > 1e-6  # the de-poser's correction is used
     neutral = corpus.neutral(t.target)  # below the ramp: never reaches the de-poser
     with torch.no_grad():
         torch.testing.assert_close(
-            model.depose(neutral, corpus.faces, learnt=deposer_run(model)), neutral
+            model.depose(neutral, corpus.faces, learnt=learnt_of(model)), neutral
         )
     with pytest.raises(InputError, match="not a de-posing run"):  # a transfer run is refused
         export_checkpoint(transfer_run / "last.pt", exported, deposer=transfer_run / "last.pt")
@@ -265,7 +266,7 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     again = load_checkpoint(exported)
     with torch.no_grad():
         torch.testing.assert_close(
-            again.depose(posed, corpus.faces, learnt=deposer_run(again)), deposed
+            again.depose(posed, corpus.faces, learnt=learnt_of(again)), deposed
         )
     with pytest.raises(ValueError, match="serves a base-reading model's transfer"):
         Trainer(_config(tiny_corpus, tmp_path / "bad", deposer=deposer, task="depose"))
@@ -512,7 +513,7 @@ def test_base_reading_learnt_rotations_reads_the_pose_deposed_by_the_deposer(tin
     with pytest.raises(ValueError, match="de-poser: none is attached"):
         learnt.deposed_pose(pose, corpus.faces)
     learnt.attach_deposer(_deposer())
-    run = deposer_run(learnt)
+    run = learnt_of(learnt)
     with pytest.raises(ValueError, match="pass learnt"):
         learnt.deposed_pose(pose, corpus.faces)  # the de-poser is run by whoever is given it
     # the pose de-posed as an identity is (rotation transfer, then the de-poser), in its
@@ -562,10 +563,10 @@ def test_pairs_sharing_a_pose_have_it_deposed_once(tiny_corpus):
         return depose(mesh, faces, **options)
 
     learnt.depose = counted
-    got = learnt.deposed_pose(pose, corpus.faces, deposer_run(learnt))
+    got = learnt.deposed_pose(pose, corpus.faces, learnt_of(learnt))
     assert seen == [2]  # two distinct poses among three rows
     np.testing.assert_allclose(got[1], got[0], atol=1e-6)
-    alone = learnt.deposed_pose(pose[2:], corpus.faces, deposer_run(learnt))
+    alone = learnt.deposed_pose(pose[2:], corpus.faces, learnt_of(learnt))
     np.testing.assert_allclose(got[2], alone[0], atol=1e-5)
 
 
@@ -746,7 +747,7 @@ def test_fitted_base_trains_on_the_poses_true_neutral_meshes(tiny_corpus, tmp_pa
     pose = canonical_inputs(t.pose, frame, faces)
     expected = trainer.generator.with_base(pose, identity, faces, rest=rest)
     torch.testing.assert_close(whole.pose, expected, atol=1e-5, rtol=0)
-    by_deposer = deposer_run(trainer.generator)
+    by_deposer = learnt_of(trainer.generator)
     learnt = trainer.generator.with_base(pose, identity, faces, learnt=by_deposer)  # de-posed
     assert float((learnt[..., 6:9] - expected[..., 6:9]).norm(dim=-1).mean()) > 1e-4
     # validation reads the true neutral meshes too, kept for its poses
