@@ -61,7 +61,7 @@ SAMPLES = 20000  # points sampled on the foreign surface for the fit
 FIT_EVERY = 3  # anny's vertices in the fit's data term: every third one
 NORMAL_COS = 0.5  # pairs whose normals are further apart than 60 degrees are left out
 RIGID_ROUNDS, FIT_ROUNDS, ITERATIONS = 6, 14, 15
-REACH_M = (0.3, 0.03)  # the distance a pair may span, first round to last
+REACH_M = (0.3, 0.1)  # the distance a pair may span, first round to last (a belly can be far)
 ROTATION_PRIOR = 1e-2  # mm^2 per rad^2 of bone rotation: keeps unseen bones at rest
 SCALE_PRIOR = 1e3  # mm^2 per (log scale)^2: the phenotype's height explains height first
 SMOOTHNESS = (30.0, 10.0, 3.0, 1.0, 0.3, 0.1)  # Laplacian weight of each refinement round
@@ -306,17 +306,43 @@ def _rot_z(angle: torch.Tensor) -> torch.Tensor:
     return torch.stack([c, -s, zero, s, c, zero, zero, zero, one]).reshape(3, 3)
 
 
+def feet_forward(vertices: np.ndarray) -> np.ndarray:
+    """Where a standing body's feet reach out from its shins, horizontally, ``(2,)`` metres.
+
+    Toes point forward: the mean of the lowest 4 % of the body's height lies in front of
+    the mean of the shins (10 to 20 %): anny's is ``(0, -0.10)``, facing -Y.
+    """
+    z = vertices[:, 2] - vertices[:, 2].min()
+    height = z.max()
+    feet = vertices[z < 0.04 * height, :2]
+    shins = vertices[(z > 0.1 * height) & (z < 0.2 * height), :2]
+    if not len(feet) or not len(shins):
+        return np.zeros(2)
+    return feet.mean(0) - shins.mean(0)
+
+
 def heading_candidates(vertices: np.ndarray) -> list:
-    """Rotations about Z (radians) that turn the foreign body to face -Y as anny does.
+    """Rotations about Z (radians) that may turn the foreign body to face -Y as anny does.
 
     The horizontal principal axis of a standing body is its left-right axis (shoulders,
-    spread arms); which side is front is left to the fit (both are returned).
+    spread arms). Of the two ways to face along it, the one the feet point to
+    (:func:`feet_forward`) is taken when they point clearly (more than 3 % of the height
+    forward); otherwise both are returned and the fit decides.
     """
     xy = vertices[:, :2] - vertices[:, :2].mean(0)
     _, vecs = np.linalg.eigh(xy.T @ xy)
     major = vecs[:, -1]  # left-right
     base = -np.arctan2(major[1], major[0])  # turns it onto +X
-    return [float(base), float(base + np.pi)]
+    candidates = [float(base), float(base + np.pi)]
+    feet = feet_forward(vertices)
+    height = np.ptp(vertices[:, 2])
+    facing = []
+    for angle in candidates:
+        c, s = np.cos(angle), np.sin(angle)
+        facing.append(-(s * feet[0] + c * feet[1]))  # how far forward (-Y) once turned
+    if max(facing) > 0.03 * height:
+        return [candidates[int(np.argmax(facing))]]
+    return candidates
 
 
 class _Fit:
@@ -477,7 +503,7 @@ def refine(x0: np.ndarray, faces: np.ndarray, samples, sample_normals, smoothnes
     tree_s = cKDTree(samples)
     for lam in smoothness:
         normals = _normals(x, faces)
-        reach = 0.05
+        reach = 0.1
         j, keep_f = _pairs(x, normals, tree_s, sample_normals, reach)
         step = np.einsum("nd,nd->n", samples[j] - x, sample_normals[j])
         target_f = x + step[:, None] * sample_normals[j]  # (A, 3): feet on the tangent planes
@@ -496,7 +522,7 @@ def refine(x0: np.ndarray, faces: np.ndarray, samples, sample_normals, smoothnes
     return x
 
 
-def register_template(vertices, faces, seed: int = 0, verbose: bool = False) -> TemplateMap:
+def register_template(vertices, faces, seed: int = 0, verbose: bool = False, debug=None) -> TemplateMap:
     """Register anny's ``notoes`` body to one mesh of a foreign template; see the module.
 
     Parameters
@@ -509,6 +535,8 @@ def register_template(vertices, faces, seed: int = 0, verbose: bool = False) -> 
         Seeds the surface samples.
     verbose : bool
         Print each stage's time.
+    debug : dict, optional
+        Receives the intermediate meshes (``fitted``, ``registered``, ``(A, 3)``).
 
     Returns
     -------
@@ -542,9 +570,13 @@ def register_template(vertices, faces, seed: int = 0, verbose: bool = False) -> 
         _lbfgs(everything, _icp_loss(fit, rows, samples, sample_normals, reaches[r], True), ITERATIONS)
     with torch.no_grad():
         fitted = fit.vertices().double().numpy()
+    if debug is not None:
+        debug["fitted"] = fitted
     if verbose:
         print(f"register: anny fitted in {time.perf_counter() - start:.1f} s")
     registered = refine(fitted, anny_faces, samples, sample_normals)
+    if debug is not None:
+        debug["registered"] = registered
     if verbose:
         print(f"register: refined in {time.perf_counter() - start:.1f} s")
     result = build_map(registered, v, f, anny_faces)

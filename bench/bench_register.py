@@ -1,0 +1,137 @@
+"""anny registered to foreign templates (:mod:`sst_core.register`), on ``shared/external/``.
+
+For each template, anny is registered to one standing mesh (SMPL demo mesh 0, TOSCA pose
+0): the time, and the surface distances both ways (mean / max, mm: registered anny's
+vertices to the foreign surface, the foreign vertices to registered anny's surface).
+Then other meshes of the template go through anny and back (``from_anny(to_anny(x))``):
+the round-trip error, mean / max per vertex, mm. With ``--transfer``, the shipped model
+runs on a few pairs directly on the foreign template and through the map in anny's
+topology: TOSCA self-transfer (identity pose 0, source pose q: the answer is q) centred
+RMSE, and the SMPL demo's cross-identity volume error of the output against the
+identity's::
+
+    python bench/bench_register.py [--transfer] [--external ../shared/external]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import tempfile
+import time
+
+import numpy as np
+
+from sst_core.io import y_up_to_z_up
+from sst_core.metrics import rmse_centred
+from sst_core.register import template_map
+
+TEMPLATES = {  # file: (registration mesh, meshes for the round trip)
+    "smpl_demo": (0, (1, 2, 3, 5)),
+    "tosca_david": (0, (1, 2, 5)),
+    "tosca_michael": (0, (2, 5, 11)),
+    "tosca_victoria": (0, (1, 4, 6)),
+}
+TOSCA_PAIRS = (("tosca_david", 0, 1), ("tosca_michael", 0, 3))  # identity, source poses
+SMPL_PAIRS = ((0, 2), (2, 0))  # identity, source meshes
+
+
+def load(folder: pathlib.Path, name: str) -> tuple:
+    data = np.load(folder / f"{name}.npz")
+    vertices = data["vertices"].astype(np.float64)
+    if name.startswith("smpl"):
+        vertices = y_up_to_z_up(vertices)
+    return vertices, data["faces"].astype(np.int64)
+
+
+def volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Enclosed volume of a closed mesh, m^3 (divergence theorem)."""
+    tri = vertices[faces]
+    return float(np.einsum("fi,fi->f", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6)
+
+
+def registration(folder: pathlib.Path) -> dict:
+    maps = {}
+    print("| template | V | registration s | anny->foreign mean/max mm | foreign->anny mean/max mm "
+          "| round trip meshes | round trip mean/max mm |")
+    print("|---|---|---|---|---|---|---|")
+    for name, (first, others) in TEMPLATES.items():
+        vertices, faces = load(folder, name)
+        start = time.perf_counter()
+        mapping = template_map(vertices[first], faces)
+        seconds = mapping.stats.get("seconds", time.perf_counter() - start)
+        maps[name] = (mapping, vertices, faces)
+        errors = []
+        for i in others:
+            back = mapping.from_anny(mapping.to_anny(vertices[i], faces))
+            errors.append(np.linalg.norm(back - vertices[i], axis=1))  # (V,)
+        errors = 1e3 * np.concatenate(errors)
+        s = mapping.stats
+        print(
+            f"| {name} | {len(vertices[0]):,} | {seconds:.0f} | "
+            f"{s['anny_to_foreign_mean_mm']:.2f} / {s['anny_to_foreign_max_mm']:.1f} | "
+            f"{s['foreign_to_anny_mean_mm']:.2f} / {s['foreign_to_anny_max_mm']:.1f} | "
+            f"{', '.join(map(str, others))} | {errors.mean():.2f} / {errors.max():.1f} |",
+            flush=True,
+        )
+    return maps
+
+
+def through(model, mapping, identity, source, faces):
+    """The model in anny's topology: both meshes resampled, the output mapped back."""
+    from sst_core.transfer import transfer
+
+    ia, sa = mapping.to_anny(identity, faces), mapping.to_anny(source, faces)
+    return mapping.from_anny(transfer(model, ia, sa[None], faces=mapping.anny_faces)[0])
+
+
+def transfers(maps: dict) -> None:
+    from sst_core.transfer import load_pretrained, transfer
+
+    model = load_pretrained()
+    print("\n| pair | measure | direct on the template | through anny (map) | s direct / map |")
+    print("|---|---|---|---|---|")
+    for name, p, q in TOSCA_PAIRS:
+        mapping, vertices, faces = maps[name]
+        t0 = time.perf_counter()
+        direct = transfer(model, vertices[p], vertices[q][None], faces=faces)[0]
+        t1 = time.perf_counter()
+        mapped = through(model, mapping, vertices[p], vertices[q], faces)
+        t2 = time.perf_counter()
+        e_direct = 1e3 * rmse_centred(direct, vertices[q])
+        e_map = 1e3 * rmse_centred(mapped, vertices[q])
+        print(f"| {name} {p}->{q} | centred RMSE mm | {e_direct:.1f} | {e_map:.1f} | "
+              f"{t1 - t0:.0f} / {t2 - t1:.0f} |", flush=True)
+    mapping, vertices, faces = maps["smpl_demo"]
+    for i, s in SMPL_PAIRS:
+        t0 = time.perf_counter()
+        direct = transfer(model, vertices[i], vertices[s][None], faces=faces)[0]
+        t1 = time.perf_counter()
+        mapped = through(model, mapping, vertices[i], vertices[s], faces)
+        t2 = time.perf_counter()
+        target = volume(vertices[i], faces)
+        err = [100 * (volume(x, faces) / target - 1) for x in (direct, mapped)]
+        print(f"| smpl {i}->{s} ({1e3 * target:.0f} L onto {1e3 * volume(vertices[s], faces):.0f} L) "
+              f"| volume error % | {err[0]:+.1f} | {err[1]:+.1f} | {t1 - t0:.0f} / {t2 - t1:.0f} |",
+              flush=True)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--external", default=str(pathlib.Path(__file__).resolve().parents[2] / "shared" / "external"))
+    parser.add_argument("--transfer", action="store_true", help="also run the shipped model on a few pairs")
+    parser.add_argument("--cache", help="template cache folder (default: a fresh temporary one, so timings are real)")
+    args = parser.parse_args(argv)
+    folder = pathlib.Path(args.external)
+    if not (folder / "smpl_demo.npz").exists():
+        print(f"bench_register: {folder} has no external meshes; skipped")
+        return
+    os.environ["SST_CACHE"] = args.cache or tempfile.mkdtemp(prefix="sst_register_")
+    maps = registration(folder)
+    if args.transfer:
+        transfers(maps)
+
+
+if __name__ == "__main__":
+    main()
