@@ -609,9 +609,11 @@ def build_map(registered: np.ndarray, vertices: np.ndarray, faces: np.ndarray, a
     TemplateMap
         With ``phenotype`` empty and ``stats`` holding the surface distances.
     """
-    to = project_to_surface(registered, vertices, faces)  # anny vertex -> foreign surface
+    # where two parts of a body touch (heavy thighs, an arm on the chest) a point is near
+    # both: the normals tell which side is its own
+    to = project_to_surface(registered, vertices, faces, normals=_normals(registered, anny_faces))
     resampled = interpolate(vertices, faces, to.face, to.bary)  # (A, 3)
-    back = project_to_surface(vertices, resampled, anny_faces)  # foreign vertex -> anny surface
+    back = project_to_surface(vertices, resampled, anny_faces, normals=_normals(vertices, faces))
     onto = project_to_surface(vertices, registered, anny_faces).distance  # the fit's quality
     axes = local_frames(resampled, anny_faces, back.face, back.bary)  # (V, 3, 3)
     offset = np.einsum("vji,vj->vi", axes, vertices - back.point)  # (V, 3) in local frames

@@ -131,17 +131,30 @@ def _closest_on_edges(p, a, b, c) -> np.ndarray:
     return best
 
 
-def _best_of(points, vertices, faces, candidates) -> tuple:
-    """The closest of ``candidates`` ``(N, k)`` faces for each point: face, bary, point, d."""
+def _best_of(points, vertices, faces, candidates, normals=None, face_normals=None) -> tuple:
+    """The closest of ``candidates`` ``(N, k)`` faces for each point: face, bary, point, d.
+
+    With ``normals`` ``(N, 3)``, faces facing away (``face_normals`` ``(F, 3)``) are
+    skipped: their distance is infinite.
+    """
     tri = vertices[faces[candidates]]  # (N, k, 3, 3)
     near, bary = closest_on_triangles(points[:, None], tri[..., 0, :], tri[..., 1, :], tri[..., 2, :])
     d = np.linalg.norm(near - points[:, None], axis=-1)  # (N, k)
+    if normals is not None:
+        facing = np.einsum("nd,nkd->nk", normals, face_normals[candidates]) > 0
+        d = np.where(facing, d, np.inf)
     pick = d.argmin(1)
     rows = np.arange(len(points))
     return candidates[rows, pick], bary[rows, pick], near[rows, pick], d[rows, pick]
 
 
-def project_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> Projection:
+def project_to_surface(
+    points: np.ndarray,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    normals: np.ndarray | None = None,
+    slack: float = 0.01,
+) -> Projection:
     """The closest point of a triangle mesh to each of ``points``, exactly.
 
     Faces are grouped by size (their largest centroid-to-corner distance, the *reach*, in
@@ -158,6 +171,15 @@ def project_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarr
         Mesh vertices, ``(V, 3)``.
     faces : np.ndarray
         Triangles, ``(F, 3)`` integer indices into ``vertices``.
+    normals : np.ndarray, optional
+        Normals of the queries, ``(N, 3)``: only faces that face the same way (positive
+        dot product with their normal) are taken, so that a point where two parts of a
+        body touch goes onto its own side. A query whose nearest such face is more than
+        ``slack`` further than the nearest face of all (or is not among the
+        :data:`CANDIDATES` of any group) takes the nearest face of all: a normal that
+        points nowhere useful (a crumpled region) does not send it far away.
+    slack : float
+        In the units of ``vertices``.
 
     Returns
     -------
@@ -178,8 +200,51 @@ def project_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarr
     found = [np.zeros(n, np.int64), np.zeros((n, 3)), np.zeros((n, 3)), np.full(n, np.inf)]
     if n == 0:
         return Projection(*found)
-    centroids = vertices[faces].mean(1)  # (F, 3)
-    reach = np.linalg.norm(vertices[faces] - centroids[:, None], axis=-1).max(1)  # (F,)
+    tri = vertices[faces]  # (F, 3, 3)
+    centroids = tri.mean(1)  # (F, 3)
+    reach = np.linalg.norm(tri - centroids[:, None], axis=-1).max(1)  # (F,)
+    face_normals = None
+    if normals is not None:
+        normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3)
+    octave = np.floor(np.log2(np.maximum(reach, 1e-12) / max(reach.min(), 1e-12)))
+    # with normals, a facing face further than the nearest of all plus the slack is not
+    # taken: that bounds the search
+    limit = np.full(n, np.inf)
+    if normals is not None:
+        plain = project_to_surface(points, vertices, faces)
+        limit = plain.distance + slack
+    for level in np.unique(octave):
+        group = np.nonzero(octave == level)[0]  # (G,)
+        tree = cKDTree(centroids[group])
+        k = min(CANDIDATES, len(group))
+        for start in range(0, n, CHUNK):
+            block = points[start : start + CHUNK]
+            rows = slice(start, start + len(block))
+            dist_k, cand = tree.query(block, k=k)
+            cand = group[cand.reshape(len(block), k)]
+            block_normals = None if normals is None else normals[rows]
+            mine = _best_of(block, vertices, faces, cand, block_normals, face_normals)
+            if k < len(group):
+                # a face whose centroid is further than d + reach cannot be closer than d
+                bound = np.minimum(mine[3], limit[rows]) + reach[group].max()
+                unsure = np.nonzero(dist_k.reshape(len(block), k)[:, -1] <= bound)[0]
+                _refine(block, vertices, faces, group, tree, bound, unsure, mine, block_normals, face_normals)
+            closer = mine[3] < found[3][rows]
+            for target, value in zip(found, mine):
+                target[rows][closer] = value[closer]
+    if normals is not None:
+        lost = ~(found[3] <= limit)  # none facing its way near enough
+        for target, value in zip(found, (plain.face, plain.bary, plain.point, plain.distance)):
+            target[lost] = value[lost]
+    return Projection(*found)
+    tri = vertices[faces]  # (F, 3, 3)
+    centroids = tri.mean(1)  # (F, 3)
+    reach = np.linalg.norm(tri - centroids[:, None], axis=-1).max(1)  # (F,)
+    face_normals = None
+    if normals is not None:
+        normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3)
     octave = np.floor(np.log2(np.maximum(reach, 1e-12) / max(reach.min(), 1e-12)))
     for level in np.unique(octave):
         group = np.nonzero(octave == level)[0]  # (G,)
@@ -189,28 +254,41 @@ def project_to_surface(points: np.ndarray, vertices: np.ndarray, faces: np.ndarr
             block = points[start : start + CHUNK]
             dist_k, cand = tree.query(block, k=k)
             cand = group[cand.reshape(len(block), k)]
-            mine = _best_of(block, vertices, faces, cand)
+            block_normals = None if normals is None else normals[start : start + CHUNK]
+            mine = _best_of(block, vertices, faces, cand, block_normals, face_normals)
             if k < len(group):
                 # a face whose centroid is further than d + reach cannot be closer than d
                 unsure = dist_k.reshape(len(block), k)[:, -1] <= mine[3] + reach[group].max()
-                _refine(block, vertices, faces, group, tree, reach[group].max(), np.nonzero(unsure)[0], mine)
+                unsure &= np.isfinite(mine[3])  # none facing its way near: left to the fallback
+                _refine(block, vertices, faces, group, tree, reach[group].max(), np.nonzero(unsure)[0], mine,
+                        block_normals, face_normals)
             rows = slice(start, start + len(block))
             closer = mine[3] < found[3][rows]
             for target, value in zip(found, mine):
                 target[rows][closer] = value[closer]
+    if normals is not None:
+        plain = project_to_surface(points, vertices, faces)
+        lost = ~(found[3] <= plain.distance + slack)  # infinite where none faced its way
+        for target, value in zip(found, (plain.face, plain.bary, plain.point, plain.distance)):
+            target[lost] = value[lost]
     return Projection(*found)
 
 
-def _refine(points, vertices, faces, group, tree, reach, rows, found) -> None:
-    """Try every face of ``group`` near enough for the points ``rows``; update ``found``."""
+def _refine(points, vertices, faces, group, tree, radius, rows, found, normals, face_normals) -> None:
+    """Try every face of ``group`` whose centroid is within ``radius`` ``(N,)`` of the
+    points ``rows``; update ``found`` where one is closer."""
     for start in range(0, len(rows), 512):
         part = rows[start : start + 512]
-        balls = tree.query_ball_point(points[part], found[3][part] + reach)
+        balls = tree.query_ball_point(points[part], radius[part])
         owner = np.repeat(np.arange(len(part)), [len(b) for b in balls])  # (P,)
+        if not len(owner):
+            continue
         cand = group[np.concatenate([np.asarray(b, np.int64) for b in balls])]  # (P,)
         tri = vertices[faces[cand]]  # (P, 3, 3)
         near, bary = closest_on_triangles(points[part][owner], tri[:, 0], tri[:, 1], tri[:, 2])
         d = np.linalg.norm(near - points[part][owner], axis=-1)  # (P,)
+        if normals is not None:
+            d = np.where(np.einsum("pd,pd->p", normals[part][owner], face_normals[cand]) > 0, d, np.inf)
         order = np.lexsort((d, owner))
         first = order[np.r_[0, np.nonzero(np.diff(owner[order]))[0] + 1]]  # nearest per owner
         better = d[first] < found[3][part[owner[first]]]

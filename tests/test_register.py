@@ -115,6 +115,35 @@ def test_project_to_surface_matches_brute_force():
     np.testing.assert_allclose(chosen, distance, atol=1e-9)
 
 
+def test_project_with_normals_matches_brute_force():
+    rng = np.random.default_rng(4)
+    vertices, faces = sphere()
+    points = rng.normal(size=(60, 3)) * 0.6  # inside and outside
+    normals = rng.normal(size=(60, 3))
+    tri = vertices[faces]
+    face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    hit = project_to_surface(points, vertices, faces, normals=normals, slack=0.3)
+    for p, n, d in zip(points, normals, hit.distance):
+        plain = min(np.linalg.norm(p - naive_closest(p, *vertices[f])[0]) for f in faces)
+        facing = [np.linalg.norm(p - naive_closest(p, *vertices[f])[0]) for f, fn in zip(faces, face_normals) if fn @ n > 0]
+        best = min(facing) if facing and min(facing) <= plain + 0.3 else plain
+        assert d == pytest.approx(best, abs=1e-9)
+
+
+def test_touching_sheets_go_to_their_own_side():
+    # two squares 1 mm apart facing away from each other, as two thighs that touch
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    vertices = np.concatenate([square, square + [0, 0, 0.001]])
+    faces = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7]])  # lower faces -z, upper +z
+    point = np.array([[0.5, 0.5, 0.0002]])  # nearer the lower sheet
+    assert project_to_surface(point, vertices, faces).face[0] in (0, 1)
+    up = project_to_surface(point, vertices, faces, normals=np.array([[0, 0, 1.0]]))
+    assert up.face[0] in (2, 3) and up.distance[0] == pytest.approx(0.0008)
+    # a side that is too far (past the slack) does not pull it away
+    far = project_to_surface(point, vertices, faces, normals=np.array([[0, 0, 1.0]]), slack=1e-4)
+    assert far.face[0] in (0, 1)
+
+
 def test_project_to_surface_empty_input():
     vertices, faces = sphere(4, 6)
     hit = project_to_surface(np.zeros((0, 3)), vertices, faces)
