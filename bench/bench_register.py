@@ -53,8 +53,10 @@ def volume(vertices: np.ndarray, faces: np.ndarray) -> float:
 
 def registration(folder: pathlib.Path) -> dict:
     maps = {}
-    print("| template | V | registration s | anny->foreign mean/max mm | foreign->anny mean/max mm "
-          "| round trip meshes | round trip mean/max mm |")
+    print(
+        "| template | V | registration s | anny->foreign mean/max mm | foreign->anny mean/max mm "
+        "| round trip meshes | round trip mean/max mm |"
+    )
     print("|---|---|---|---|---|---|---|")
     for name, (first, others) in TEMPLATES.items():
         vertices, faces = load(folder, name)
@@ -101,8 +103,11 @@ def transfers(maps: dict) -> None:
         t2 = time.perf_counter()
         e_direct = 1e3 * rmse_centred(direct, vertices[q])
         e_map = 1e3 * rmse_centred(mapped, vertices[q])
-        print(f"| {name} {p}->{q} | centred RMSE mm | {e_direct:.1f} | {e_map:.1f} | "
-              f"{t1 - t0:.0f} / {t2 - t1:.0f} |", flush=True)
+        print(
+            f"| {name} {p}->{q} | centred RMSE mm | {e_direct:.1f} | {e_map:.1f} | "
+            f"{t1 - t0:.0f} / {t2 - t1:.0f} |",
+            flush=True,
+        )
     mapping, vertices, faces = maps["smpl_demo"]
     for i, s in SMPL_PAIRS:
         t0 = time.perf_counter()
@@ -112,16 +117,26 @@ def transfers(maps: dict) -> None:
         t2 = time.perf_counter()
         target = volume(vertices[i], faces)
         err = [100 * (volume(x, faces) / target - 1) for x in (direct, mapped)]
-        print(f"| smpl {i}->{s} ({1e3 * target:.0f} L onto {1e3 * volume(vertices[s], faces):.0f} L) "
-              f"| volume error % | {err[0]:+.1f} | {err[1]:+.1f} | {t1 - t0:.0f} / {t2 - t1:.0f} |",
-              flush=True)
+        print(
+            f"| smpl {i}->{s} ({1e3 * target:.0f} L onto {1e3 * volume(vertices[s], faces):.0f} L) "
+            f"| volume error % | {err[0]:+.1f} | {err[1]:+.1f} | {t1 - t0:.0f} / {t2 - t1:.0f} |",
+            flush=True,
+        )
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--external", default=str(pathlib.Path(__file__).resolve().parents[2] / "shared" / "external"))
-    parser.add_argument("--transfer", action="store_true", help="also run the shipped model on a few pairs")
-    parser.add_argument("--cache", help="template cache folder (default: a fresh temporary one, so timings are real)")
+    parser.add_argument(
+        "--external",
+        default=str(pathlib.Path(__file__).resolve().parents[2] / "shared" / "external"),
+    )
+    parser.add_argument(
+        "--transfer", action="store_true", help="also run the shipped model on a few pairs"
+    )
+    parser.add_argument(
+        "--cache",
+        help="template cache folder (default: a fresh temporary one, so timings are real)",
+    )
     args = parser.parse_args(argv)
     folder = pathlib.Path(args.external)
     if not (folder / "smpl_demo.npz").exists():

@@ -46,7 +46,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from sst_core.atomic import atomic_path
-from sst_core.body import DEFAULT_TOPOLOGY, PHENOTYPE_KEYS, get_body
+from sst_core.body import DEFAULT_TOPOLOGY, PHENOTYPE_KEYS, Identity, get_body
 from sst_core.errors import InputError
 from sst_core.geometry import vertex_normals
 from sst_core.surface import interpolate, local_frames, project_to_surface
@@ -134,7 +134,9 @@ class TemplateMap:
         if template_digest(faces, self.n_vertices) != self.digest:
             raise ValueError("these faces are not the template this map was registered to")
         frames, single = self._check(frames, self.n_vertices, "to_anny")
-        out = interpolate(frames.astype(np.float64), np.asarray(faces, np.int64), self.to_face, self.to_bary)
+        out = interpolate(
+            frames.astype(np.float64), np.asarray(faces, np.int64), self.to_face, self.to_bary
+        )
         out = out.astype(np.float32)  # (T, A, 3)
         return out[0] if single else out
 
@@ -218,7 +220,9 @@ def check_mesh(vertices, faces) -> tuple:
     if f.ndim != 2 or f.shape[1] != 3 or not np.issubdtype(f.dtype, np.integer):
         raise InputError(None, f"template faces must be (F, 3) integers, got {f.shape} {f.dtype}")
     if len(v) < MIN_VERTICES:
-        raise InputError(None, f"a template of {len(v)} vertices; {MIN_VERTICES} or more are needed")
+        raise InputError(
+            None, f"a template of {len(v)} vertices; {MIN_VERTICES} or more are needed"
+        )
     if not np.isfinite(v).all():
         raise InputError(None, "the template's vertices are not all finite")
     if f.size == 0 or f.min() < 0 or f.max() >= len(v):
@@ -361,11 +365,17 @@ class _Fit:
         self._posed = None  # anny's own vertices, kept while only the similarity is fitted
 
     def anny_vertices(self) -> torch.Tensor:
-        """anny's vertices for the current build and pose, its own frame, ``(A, 3)``."""
+        """Anny's vertices for the current build and pose, its own frame, ``(A, 3)``."""
         n = self.body.n_bones
-        rotations = torch.eye(3).repeat(n, 1, 1).index_copy(0, self.bones, roma.rotvec_to_rotmat(self.rotvecs))
+        rotations = (
+            torch.eye(3)
+            .repeat(n, 1, 1)
+            .index_copy(0, self.bones, roma.rotvec_to_rotmat(self.rotvecs))
+        )
         delta = torch.eye(4).repeat(1, n, 1, 1)
-        delta = torch.cat([torch.cat([rotations[None], delta[..., :3, 3:]], -1), delta[..., 3:, :]], -2)
+        delta = torch.cat(
+            [torch.cat([rotations[None], delta[..., :3, 3:]], -1), delta[..., 3:, :]], -2
+        )
         phenotype = torch.sigmoid(self.phenotype)
         out = self.model(
             pose_parameters=delta,
@@ -374,12 +384,15 @@ class _Fit:
         return out["vertices"][0].float()  # (A, 3)
 
     def world(self, anny: torch.Tensor) -> torch.Tensor:
-        """anny's vertices ``(A, 3)`` in the foreign mesh's frame."""
+        """Anny's vertices ``(A, 3)`` in the foreign mesh's frame."""
         return torch.exp(self.log_scale) * anny @ _rot_z(self.heading).T + self.offset
 
     def vertices(self, posed: bool = True) -> torch.Tensor:
-        """The fitted mesh in the foreign frame ``(A, 3)``; ``posed=False`` keeps anny's
-        build and pose as last computed (while only the similarity is fitted)."""
+        """The fitted mesh in the foreign frame, ``(A, 3)``.
+
+        ``posed=False`` keeps anny's build and pose as last computed (while only the
+        similarity is fitted).
+        """
         if posed or self._posed is None:
             self._posed = self.anny_vertices()
         return self.world(self._posed)
@@ -389,7 +402,9 @@ class _Fit:
 
 
 def _lbfgs(params, loss_fn, iterations: int) -> None:
-    optimiser = torch.optim.LBFGS(params, lr=1.0, max_iter=iterations, history_size=20, line_search_fn="strong_wolfe")
+    optimiser = torch.optim.LBFGS(
+        params, lr=1.0, max_iter=iterations, history_size=20, line_search_fn="strong_wolfe"
+    )
 
     def closure():
         optimiser.zero_grad()
@@ -400,7 +415,9 @@ def _lbfgs(params, loss_fn, iterations: int) -> None:
     optimiser.step(closure)
 
 
-def _pairs(x: np.ndarray, x_normals: np.ndarray, tree: cKDTree, target_normals: np.ndarray, reach: float) -> tuple:
+def _pairs(
+    x: np.ndarray, x_normals: np.ndarray, tree: cKDTree, target_normals: np.ndarray, reach: float
+) -> tuple:
     """Nearest target of each of ``x`` ``(N, 3)`` and which pairs are kept: ``(N,)``, ``(N,)``."""
     d, j = tree.query(x)
     keep = (d < reach) & (np.einsum("nd,nd->n", x_normals, target_normals[j]) > NORMAL_COS)
@@ -471,7 +488,9 @@ def _laplacian(faces: np.ndarray, n: int) -> sp.csr_matrix:
     return (sp.identity(n) - sp.diags(1.0 / np.maximum(degree, 1)) @ adjacency).tocsr()
 
 
-def refine(x0: np.ndarray, faces: np.ndarray, samples, sample_normals, smoothness=SMOOTHNESS) -> np.ndarray:
+def refine(
+    x0: np.ndarray, faces: np.ndarray, samples, sample_normals, smoothness=SMOOTHNESS
+) -> np.ndarray:
     """Non-rigid refinement of a fitted mesh onto a surface given by samples and normals.
 
     Each round pairs every vertex with its nearest sample (target: the foot of the vertex
@@ -522,7 +541,9 @@ def refine(x0: np.ndarray, faces: np.ndarray, samples, sample_normals, smoothnes
     return x
 
 
-def register_template(vertices, faces, seed: int = 0, verbose: bool = False, debug=None) -> TemplateMap:
+def register_template(
+    vertices, faces, seed: int = 0, verbose: bool = False, debug=None
+) -> TemplateMap:
     """Register anny's ``notoes`` body to one mesh of a foreign template; see the module.
 
     Parameters
@@ -552,7 +573,7 @@ def register_template(vertices, faces, seed: int = 0, verbose: bool = False, deb
     samples, sample_normals = sample_surface(v, f, SAMPLES, seed)
     body = get_body(DEFAULT_TOPOLOGY)
     anny_faces = body.faces.astype(np.int64)
-    neutral = body.neutral_vertices([body_identity()])[0].double().numpy()
+    neutral = body.neutral_vertices([Identity("register", {})])[0].double().numpy()
     scale = (v[:, 2].max() - v[:, 2].min()) / (neutral[:, 2].max() - neutral[:, 2].min())
     # anny stands with its origin near the pelvis: centre it where the foreign mesh is
     best = None
@@ -567,7 +588,9 @@ def register_template(vertices, faces, seed: int = 0, verbose: bool = False, deb
     everything = [fit.heading, fit.offset, fit.log_scale, fit.phenotype, fit.rotvecs]
     reaches = np.geomspace(REACH_M[0] / 3, REACH_M[1], FIT_ROUNDS)
     for r in range(FIT_ROUNDS):
-        _lbfgs(everything, _icp_loss(fit, rows, samples, sample_normals, reaches[r], True), ITERATIONS)
+        _lbfgs(
+            everything, _icp_loss(fit, rows, samples, sample_normals, reaches[r], True), ITERATIONS
+        )
     with torch.no_grad():
         fitted = fit.vertices().double().numpy()
     if debug is not None:
@@ -585,14 +608,9 @@ def register_template(vertices, faces, seed: int = 0, verbose: bool = False, deb
     return result
 
 
-def body_identity():
-    """anny's middle build (every phenotype 0.5), where the fit starts."""
-    from sst_core.body import Identity
-
-    return Identity("register", {})
-
-
-def build_map(registered: np.ndarray, vertices: np.ndarray, faces: np.ndarray, anny_faces: np.ndarray) -> TemplateMap:
+def build_map(
+    registered: np.ndarray, vertices: np.ndarray, faces: np.ndarray, anny_faces: np.ndarray
+) -> TemplateMap:
     """The two maps from anny registered onto a foreign mesh.
 
     Parameters

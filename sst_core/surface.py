@@ -42,8 +42,9 @@ class Projection:
 
 
 def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple:
-    """Closest point of each triangle ``(a, b, c)`` to ``p`` (Ericson, *Real-Time Collision
-    Detection*, 5.1.5), vectorised over any leading axes.
+    """Closest point of each triangle ``(a, b, c)`` to ``p``, vectorised over leading axes.
+
+    Ericson, *Real-Time Collision Detection*, 5.1.5.
 
     Parameters
     ----------
@@ -138,7 +139,9 @@ def _best_of(points, vertices, faces, candidates, normals=None, face_normals=Non
     skipped: their distance is infinite.
     """
     tri = vertices[faces[candidates]]  # (N, k, 3, 3)
-    near, bary = closest_on_triangles(points[:, None], tri[..., 0, :], tri[..., 1, :], tri[..., 2, :])
+    near, bary = closest_on_triangles(
+        points[:, None], tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
+    )
     d = np.linalg.norm(near - points[:, None], axis=-1)  # (N, k)
     if normals is not None:
         facing = np.einsum("nd,nkd->nk", normals, face_normals[candidates]) > 0
@@ -189,7 +192,8 @@ def project_to_surface(
     Examples
     --------
     >>> square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
-    >>> hit = project_to_surface(np.array([[0.25, 0.5, 2.0]]), square, np.array([[0, 1, 2], [0, 2, 3]]))
+    >>> two = np.array([[0, 1, 2], [0, 2, 3]])
+    >>> hit = project_to_surface(np.array([[0.25, 0.5, 2.0]]), square, two)
     >>> hit.face.tolist(), hit.distance.round(6).tolist()
     ([1], [2.0])
     """
@@ -229,7 +233,18 @@ def project_to_surface(
                 # a face whose centroid is further than d + reach cannot be closer than d
                 bound = np.minimum(mine[3], limit[rows]) + reach[group].max()
                 unsure = np.nonzero(dist_k.reshape(len(block), k)[:, -1] <= bound)[0]
-                _refine(block, vertices, faces, group, tree, bound, unsure, mine, block_normals, face_normals)
+                _refine(
+                    block,
+                    vertices,
+                    faces,
+                    group,
+                    tree,
+                    bound,
+                    unsure,
+                    mine,
+                    block_normals,
+                    face_normals,
+                )
             closer = mine[3] < found[3][rows]
             for target, value in zip(found, mine):
                 target[rows][closer] = value[closer]
@@ -238,45 +253,15 @@ def project_to_surface(
         for target, value in zip(found, (plain.face, plain.bary, plain.point, plain.distance)):
             target[lost] = value[lost]
     return Projection(*found)
-    tri = vertices[faces]  # (F, 3, 3)
-    centroids = tri.mean(1)  # (F, 3)
-    reach = np.linalg.norm(tri - centroids[:, None], axis=-1).max(1)  # (F,)
-    face_normals = None
-    if normals is not None:
-        normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-        face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3)
-    octave = np.floor(np.log2(np.maximum(reach, 1e-12) / max(reach.min(), 1e-12)))
-    for level in np.unique(octave):
-        group = np.nonzero(octave == level)[0]  # (G,)
-        tree = cKDTree(centroids[group])
-        k = min(CANDIDATES, len(group))
-        for start in range(0, n, CHUNK):
-            block = points[start : start + CHUNK]
-            dist_k, cand = tree.query(block, k=k)
-            cand = group[cand.reshape(len(block), k)]
-            block_normals = None if normals is None else normals[start : start + CHUNK]
-            mine = _best_of(block, vertices, faces, cand, block_normals, face_normals)
-            if k < len(group):
-                # a face whose centroid is further than d + reach cannot be closer than d
-                unsure = dist_k.reshape(len(block), k)[:, -1] <= mine[3] + reach[group].max()
-                unsure &= np.isfinite(mine[3])  # none facing its way near: left to the fallback
-                _refine(block, vertices, faces, group, tree, reach[group].max(), np.nonzero(unsure)[0], mine,
-                        block_normals, face_normals)
-            rows = slice(start, start + len(block))
-            closer = mine[3] < found[3][rows]
-            for target, value in zip(found, mine):
-                target[rows][closer] = value[closer]
-    if normals is not None:
-        plain = project_to_surface(points, vertices, faces)
-        lost = ~(found[3] <= plain.distance + slack)  # infinite where none faced its way
-        for target, value in zip(found, (plain.face, plain.bary, plain.point, plain.distance)):
-            target[lost] = value[lost]
-    return Projection(*found)
 
 
-def _refine(points, vertices, faces, group, tree, radius, rows, found, normals, face_normals) -> None:
-    """Try every face of ``group`` whose centroid is within ``radius`` ``(N,)`` of the
-    points ``rows``; update ``found`` where one is closer."""
+def _refine(
+    points, vertices, faces, group, tree, radius, rows, found, normals, face_normals
+) -> None:
+    """Try the faces of ``group`` near the points ``rows``; update ``found`` where closer.
+
+    Near: the centroid within ``radius`` ``(N,)`` of the point.
+    """
     for start in range(0, len(rows), 512):
         part = rows[start : start + 512]
         balls = tree.query_ball_point(points[part], radius[part])
@@ -288,7 +273,9 @@ def _refine(points, vertices, faces, group, tree, radius, rows, found, normals, 
         near, bary = closest_on_triangles(points[part][owner], tri[:, 0], tri[:, 1], tri[:, 2])
         d = np.linalg.norm(near - points[part][owner], axis=-1)  # (P,)
         if normals is not None:
-            d = np.where(np.einsum("pd,pd->p", normals[part][owner], face_normals[cand]) > 0, d, np.inf)
+            d = np.where(
+                np.einsum("pd,pd->p", normals[part][owner], face_normals[cand]) > 0, d, np.inf
+            )
         order = np.lexsort((d, owner))
         first = order[np.r_[0, np.nonzero(np.diff(owner[order]))[0] + 1]]  # nearest per owner
         better = d[first] < found[3][part[owner[first]]]
@@ -297,7 +284,9 @@ def _refine(points, vertices, faces, group, tree, radius, rows, found, normals, 
         found[2][rows_kept], found[3][rows_kept] = near[keep], d[keep]
 
 
-def interpolate(values: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+def interpolate(
+    values: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray
+) -> np.ndarray:
     """Values at surface points, from values at the mesh's vertices.
 
     Parameters
@@ -320,7 +309,9 @@ def interpolate(values: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: n
     return np.einsum("...nkc,nk->...nc", corners, bary.astype(dtype)).astype(dtype)
 
 
-def local_frames(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+def local_frames(
+    vertices: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray
+) -> np.ndarray:
     """An orthonormal frame at each surface point, smooth across faces.
 
     The normal is the interpolated area-weighted vertex normal; the first tangent is the

@@ -59,7 +59,13 @@ def sphere(n_lat=8, n_lon=10, radius=1.0):
         th = np.pi * i / n_lat
         for j in range(n_lon):
             ph = 2 * np.pi * j / n_lon
-            verts.append([radius * np.sin(th) * np.cos(ph), radius * np.sin(th) * np.sin(ph), radius * np.cos(th)])
+            verts.append(
+                [
+                    radius * np.sin(th) * np.cos(ph),
+                    radius * np.sin(th) * np.sin(ph),
+                    radius * np.cos(th),
+                ]
+            )
     verts.append([0, 0, -radius])
     faces = []
     for j in range(n_lon):
@@ -109,9 +115,14 @@ def test_project_to_surface_matches_brute_force():
     _, distance = naive_project(points, vertices, faces)
     np.testing.assert_allclose(hit.distance, distance, atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(hit.point - points, axis=1), distance, atol=1e-9)
-    np.testing.assert_allclose(interpolate(vertices, faces, hit.face, hit.bary), hit.point, atol=1e-9)
+    np.testing.assert_allclose(
+        interpolate(vertices, faces, hit.face, hit.bary), hit.point, atol=1e-9
+    )
     # ties (points nearest a shared edge or corner) may pick another face: as near, though
-    chosen = [np.linalg.norm(p - naive_closest(p, *vertices[faces[f]])[0]) for p, f in zip(points, hit.face)]
+    chosen = [
+        np.linalg.norm(p - naive_closest(p, *vertices[faces[f]])[0])
+        for p, f in zip(points, hit.face)
+    ]
     np.testing.assert_allclose(chosen, distance, atol=1e-9)
 
 
@@ -125,7 +136,11 @@ def test_project_with_normals_matches_brute_force():
     hit = project_to_surface(points, vertices, faces, normals=normals, slack=0.3)
     for p, n, d in zip(points, normals, hit.distance):
         plain = min(np.linalg.norm(p - naive_closest(p, *vertices[f])[0]) for f in faces)
-        facing = [np.linalg.norm(p - naive_closest(p, *vertices[f])[0]) for f, fn in zip(faces, face_normals) if fn @ n > 0]
+        facing = [
+            np.linalg.norm(p - naive_closest(p, *vertices[f])[0])
+            for f, fn in zip(faces, face_normals)
+            if fn @ n > 0
+        ]
         best = min(facing) if facing and min(facing) <= plain + 0.3 else plain
         assert d == pytest.approx(best, abs=1e-9)
 
@@ -237,7 +252,10 @@ def test_registration_recovers_the_notoes_surface(coarse_registration):
     # and each resampled vertex is near its own true place, not only on the surface
     per_vertex = np.linalg.norm(resampled - truth, axis=1)
     assert np.median(per_vertex) < 0.005 and per_vertex.mean() < 0.01
-    assert mapping.stats["anny_to_foreign_mean_mm"] < 2 and mapping.stats["foreign_to_anny_mean_mm"] < 3
+    assert (
+        mapping.stats["anny_to_foreign_mean_mm"] < 2
+        and mapping.stats["foreign_to_anny_mean_mm"] < 3
+    )
 
 
 @pytest.mark.slow
@@ -256,7 +274,9 @@ def test_from_anny_follows_a_rigid_motion(coarse_registration):
     angle = 0.7
     q = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
     moved = mapping.to_anny(vertices, faces) @ q.T + [0.3, -1.0, 0.2]
-    np.testing.assert_allclose(mapping.from_anny(moved), vertices @ q.T + [0.3, -1.0, 0.2], atol=1e-4)
+    np.testing.assert_allclose(
+        mapping.from_anny(moved), vertices @ q.T + [0.3, -1.0, 0.2], atol=1e-4
+    )
 
 
 @pytest.mark.slow
@@ -265,7 +285,9 @@ def test_save_load_and_cache(coarse_registration, tmp_path, monkeypatch):
     path = mapping.save(tmp_path / "map.npz")
     loaded = reg.TemplateMap.load(path)
     np.testing.assert_array_equal(loaded.to_face, mapping.to_face)
-    np.testing.assert_allclose(loaded.from_anny(loaded.to_anny(vertices, faces)), vertices, atol=1e-4)
+    np.testing.assert_allclose(
+        loaded.from_anny(loaded.to_anny(vertices, faces)), vertices, atol=1e-4
+    )
     assert loaded.phenotype == pytest.approx(mapping.phenotype)
     assert loaded.stats == pytest.approx(mapping.stats)
     # the cache is keyed by the template; a cached map is read, not registered again
@@ -297,6 +319,7 @@ def test_heading_follows_the_feet():
     from sst_core.body import Identity, get_body
 
     body = get_body("notoes_collapse10pc").neutral_vertices([Identity("a", {})])[0].numpy()
+
     def turn(vertices):
         (angle,) = reg.heading_candidates(vertices.astype(float))
         return (np.degrees(angle) + 180) % 360 - 180  # in [-180, 180)
