@@ -4,13 +4,16 @@ For each template, anny is registered to one standing mesh (SMPL demo mesh 0, TO
 0): the time, and the surface distances both ways (mean / max, mm: registered anny's
 vertices to the foreign surface, the foreign vertices to registered anny's surface).
 Then other meshes of the template go through anny and back (``from_anny(to_anny(x))``):
-the round-trip error, mean / max per vertex, mm. With ``--transfer``, the shipped model
-runs on a few pairs directly on the foreign template and through the map in anny's
+the round-trip error, mean / max per vertex, mm. With ``--posed``, anny is registered to
+a posed mesh of SMPL and of TOSCA michael as well, and each anny vertex's point on the
+standing mesh is compared between that map and the standing one. With ``--transfer``,
+the shipped model runs on a few pairs directly on the foreign template and through the
+map in anny's
 topology: TOSCA self-transfer (identity pose 0, source pose q: the answer is q) centred
 RMSE, and the SMPL demo's cross-identity volume error of the output against the
 identity's::
 
-    python bench/bench_register.py [--transfer] [--external ../shared/external]
+    python bench/bench_register.py [--posed] [--transfer] [--external ../shared/external]
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ TEMPLATES = {  # file: (registration mesh, meshes for the round trip)
     "tosca_michael": (0, (2, 5, 11)),
     "tosca_victoria": (0, (1, 4, 6)),
 }
+POSED = (("smpl_demo", 2), ("tosca_michael", 3))  # registration meshes in a pose of their own
 TOSCA_PAIRS = (("tosca_david", 0, 1), ("tosca_michael", 0, 3))  # identity, source poses
 SMPL_PAIRS = ((0, 2), (2, 0))  # identity, source meshes
 
@@ -78,6 +82,34 @@ def registration(folder: pathlib.Path) -> dict:
             flush=True,
         )
     return maps
+
+
+def posed(maps: dict) -> None:
+    """Registered to a posed mesh instead: its distances, and how far its correspondence is
+    from the standing registration's (each anny vertex's point on the standing mesh)."""
+    from sst_core.register import register_template
+
+    print(
+        "\n| template, posed mesh | registration s | anny->foreign mean/max mm "
+        "| foreign->anny mean/max mm | anny vertex vs standing map mean/median/p95 mm |"
+    )
+    print("|---|---|---|---|---|")
+    for name, i in POSED:
+        standing, vertices, faces = maps[name]
+        mapping = register_template(vertices[i], faces)
+        first = TEMPLATES[name][0]
+        gap = 1e3 * np.linalg.norm(
+            mapping.to_anny(vertices[first], faces) - standing.to_anny(vertices[first], faces),
+            axis=1,
+        )
+        s = mapping.stats
+        print(
+            f"| {name} {i} | {s['seconds']:.0f} | "
+            f"{s['anny_to_foreign_mean_mm']:.2f} / {s['anny_to_foreign_max_mm']:.1f} | "
+            f"{s['foreign_to_anny_mean_mm']:.2f} / {s['foreign_to_anny_max_mm']:.1f} | "
+            f"{gap.mean():.1f} / {np.median(gap):.1f} / {np.percentile(gap, 95):.1f} |",
+            flush=True,
+        )
 
 
 def through(model, mapping, identity, source, faces):
@@ -134,6 +166,9 @@ def main(argv=None) -> None:
         "--transfer", action="store_true", help="also run the shipped model on a few pairs"
     )
     parser.add_argument(
+        "--posed", action="store_true", help="also register to posed meshes and compare"
+    )
+    parser.add_argument(
         "--cache",
         help="template cache folder (default: a fresh temporary one, so timings are real)",
     )
@@ -144,6 +179,8 @@ def main(argv=None) -> None:
         return
     os.environ["SST_CACHE"] = args.cache or tempfile.mkdtemp(prefix="sst_register_")
     maps = registration(folder)
+    if args.posed:
+        posed(maps)
     if args.transfer:
         transfers(maps)
 
