@@ -8,10 +8,9 @@ the round-trip error, mean / max per vertex, mm. With ``--posed``, anny is regis
 a posed mesh of SMPL and of TOSCA michael as well, and each anny vertex's point on the
 standing mesh is compared between that map and the standing one. With ``--transfer``,
 the shipped model runs on a few pairs directly on the foreign template and through the
-map in anny's
-topology: TOSCA self-transfer (identity pose 0, source pose q: the answer is q) centred
-RMSE, and the SMPL demo's cross-identity volume error of the output against the
-identity's::
+map in anny's topology: TOSCA self-transfer (identity pose 0, source pose q: the answer
+is q) centred RMSE, and the SMPL demo's cross-identity volume error of the output against
+the identity's::
 
     python bench/bench_register.py [--posed] [--transfer] [--external ../shared/external]
 """
