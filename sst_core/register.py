@@ -37,6 +37,7 @@ import hashlib
 import os
 import pathlib
 import time
+import zipfile
 
 import numpy as np
 import roma
@@ -181,10 +182,14 @@ class TemplateMap:
         Raises
         ------
         InputError
-            The file is not a map of this version.
+            The file cannot be read, or is not a map of this version.
         """
-        with np.load(path, allow_pickle=False) as data:
-            if "format" not in data or int(data["format"]) != FORMAT:
+        try:
+            data = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, zipfile.BadZipFile) as e:
+            raise InputError(path, f"cannot be read as a template map ({e})") from None
+        with data:
+            if not hasattr(data, "files") or "format" not in data or int(data["format"]) != FORMAT:
                 raise InputError(path, f"is not a template map of format {FORMAT}")
             keys = [str(k) for k in data["stats_keys"]]
             return TemplateMap(
@@ -273,7 +278,7 @@ def template_map(vertices, faces, cache: bool = True, **options) -> TemplateMap:
     if cache and path.exists():
         try:
             return TemplateMap.load(path)
-        except (InputError, OSError, KeyError, ValueError):
+        except (InputError, KeyError):
             pass  # an older or damaged map: register again and replace it
     result = register_template(vertices, faces, **options)
     if cache:

@@ -304,8 +304,11 @@ def test_save_load_and_cache(coarse_registration, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="not the template"):
         cached.to_anny(vertices, faces[:, [0, 2, 1]])
     (tmp_path / "bad.npz").write_bytes(b"not a map")
-    with pytest.raises(Exception):
+    with pytest.raises(InputError, match="bad.npz: cannot be read"):
         reg.TemplateMap.load(tmp_path / "bad.npz")
+    np.savez(tmp_path / "other.npz", x=np.zeros(3))
+    with pytest.raises(InputError, match="not a template map"):
+        reg.TemplateMap.load(tmp_path / "other.npz")
 
 
 def test_digest_depends_on_faces_and_count():
