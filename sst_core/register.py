@@ -57,6 +57,9 @@ FIT_BONES = (
     "root", "upperleg01.L", "lowerleg01.L", "foot.L", "upperleg01.R", "lowerleg01.R",
     "foot.R", "spine05", "spine03", "spine01", "clavicle.L", "upperarm01.L", "lowerarm01.L",
     "wrist.L", "clavicle.R", "upperarm01.R", "lowerarm01.R", "wrist.R", "neck01", "head",
+) + tuple(
+    # the fingers' first two joints: on SMPL's flat hands they halve the hands' distance
+    f"finger{i}-{j}.{side}" for side in "LR" for i in range(1, 6) for j in (1, 2)
 )  # fmt: skip
 SAMPLES = 20000  # points sampled on the foreign surface for the fit
 FIT_EVERY = 3  # anny's vertices in the fit's data term: every third one
