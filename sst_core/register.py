@@ -7,7 +7,7 @@ template (SMPL's 6,890 vertices, a scan's, a character's) is brought there and b
 1. **Coarse alignment.** Both meshes are Z up. The foreign mesh's horizontal principal
    axis is taken as its left-right axis; both headings along it are tried, and the one
    whose fit ends closer is kept. Scale starts from the height.
-2. **anny's build and pose.** anny's phenotype, the rotations of its main bones
+2. **anny's build and pose.** anny's phenotype, the rotations of its main bones and fingers
    (:data:`FIT_BONES`), a heading, a translation and a scale are fitted by L-BFGS to a
    symmetric, normal-compatible ICP objective: anny's vertices to the foreign surface
    (point to plane) and points sampled on the foreign surface to anny's vertices, pairs
@@ -21,7 +21,14 @@ template (SMPL's 6,890 vertices, a scan's, a character's) is brought there and b
    template there. Each foreign vertex is projected onto the foreign mesh *so resampled*
    (anny face and weights), and its residual offset kept in a local frame of that surface:
    :meth:`TemplateMap.from_anny` reproduces the registration mesh exactly and follows any
-   anny-topology frame.
+   anny-topology frame. Both projections take only faces that face the query's way
+   (:func:`sst_core.surface.project_to_surface`), so where two parts touch (heavy thighs)
+   each point stays on its own side.
+
+Where the foreign body has a part anny lacks or a deep fold (TOSCA's genitals, a heavy
+belly over the groin, SMPL's mitten hands), anny's faces stretch over it, and a pose
+that opens it moves the few foreign vertices carried there by centimetres
+(``bench/bench_register.py``).
 
 The map depends on the template (its faces and vertex count), not on the person: it is
 built from one mesh, cached under :func:`cache_folder` by :func:`template_digest`, and
@@ -58,7 +65,7 @@ FIT_BONES = (
     "foot.R", "spine05", "spine03", "spine01", "clavicle.L", "upperarm01.L", "lowerarm01.L",
     "wrist.L", "clavicle.R", "upperarm01.R", "lowerarm01.R", "wrist.R", "neck01", "head",
 ) + tuple(
-    # the fingers' first two joints: on SMPL's flat hands they halve the hands' distance
+    # the fingers' first two joints: on SMPL's flat hands they take the hands from 12 to 8 mm
     f"finger{i}-{j}.{side}" for side in "LR" for i in range(1, 6) for j in (1, 2)
 )  # fmt: skip
 SAMPLES = 20000  # points sampled on the foreign surface for the fit
