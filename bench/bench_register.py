@@ -86,6 +86,7 @@ def registration(folder: pathlib.Path) -> dict:
 def posed(maps: dict) -> None:
     """Registered to a posed mesh instead: its distances, and how far its correspondence is
     from the standing registration's (each anny vertex's point on the standing mesh)."""
+    from sst_core.errors import InputError
     from sst_core.register import register_template
 
     print(
@@ -95,7 +96,11 @@ def posed(maps: dict) -> None:
     print("|---|---|---|---|---|")
     for name, i in POSED:
         standing, vertices, faces = maps[name]
-        mapping = register_template(vertices[i], faces)
+        try:
+            mapping = register_template(vertices[i], faces)
+        except InputError as e:
+            print(f"| {name} {i} | refused: {e} | | | |", flush=True)
+            continue
         first = TEMPLATES[name][0]
         gap = 1e3 * np.linalg.norm(
             mapping.to_anny(vertices[first], faces) - standing.to_anny(vertices[first], faces),

@@ -77,6 +77,9 @@ ROTATION_PRIOR = 1e-2  # mm^2 per rad^2 of bone rotation: keeps unseen bones at 
 SCALE_PRIOR = 1e3  # mm^2 per (log scale)^2: the phenotype's height explains height first
 SMOOTHNESS = (30.0, 10.0, 3.0, 1.0, 0.3, 0.1)  # Laplacian weight of each refinement round
 MIN_VERTICES = 100
+# a registration whose mean distance either way is over this has not found the body
+# (a registration mesh far from an A or T pose: SMPL demo mesh 2, a jump, ends at 89 mm)
+WORST_MEAN_MM = 10.0
 
 
 @dataclasses.dataclass
@@ -581,7 +584,8 @@ def register_template(
     Raises
     ------
     InputError
-        A mesh that cannot be registered (:func:`check_mesh`).
+        A mesh that cannot be registered (:func:`check_mesh`), or a registration that
+        did not find the body (:func:`check_registration`).
     """
     start = time.perf_counter()
     v, f = check_mesh(vertices, faces)
@@ -620,7 +624,26 @@ def register_template(
     result = build_map(registered, v, f, anny_faces)
     result.phenotype = dict(zip(PHENOTYPE_KEYS, torch.sigmoid(fit.phenotype)[0].tolist()))
     result.stats["seconds"] = time.perf_counter() - start
+    check_registration(result.stats)
     return result
+
+
+def check_registration(stats: dict) -> None:
+    """Refuse a registration that has not found the body (:data:`WORST_MEAN_MM`).
+
+    Raises
+    ------
+    InputError
+        Naming the distances and what to do.
+    """
+    worst = max(stats["anny_to_foreign_mean_mm"], stats["foreign_to_anny_mean_mm"])
+    if worst > WORST_MEAN_MM:
+        raise InputError(
+            None,
+            f"anny did not register to this mesh (mean distance {worst:.0f} mm, over "
+            f"{WORST_MEAN_MM:.0f}): register the template from a mesh of it standing in an "
+            "A or T pose",
+        )
 
 
 def build_map(

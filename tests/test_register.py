@@ -311,6 +311,13 @@ def test_save_load_and_cache(coarse_registration, tmp_path, monkeypatch):
         reg.TemplateMap.load(tmp_path / "other.npz")
 
 
+def test_a_registration_that_missed_is_refused():
+    good = {"anny_to_foreign_mean_mm": 2.9, "foreign_to_anny_mean_mm": 1.6}
+    reg.check_registration(good)
+    with pytest.raises(InputError, match="did not register.*89 mm.*A or T pose"):
+        reg.check_registration({**good, "foreign_to_anny_mean_mm": 88.6})
+
+
 def test_digest_depends_on_faces_and_count():
     _, faces = sphere(4, 6)
     assert reg.template_digest(faces, 20) == reg.template_digest(faces.astype(np.int32), 20)
