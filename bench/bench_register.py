@@ -10,9 +10,11 @@ standing mesh is compared between that map and the standing one. With ``--transf
 the shipped model runs on a few pairs directly on the foreign template and through the
 map in anny's topology: TOSCA self-transfer (identity pose 0, source pose q: the answer
 is q) centred RMSE, and the SMPL demo's cross-identity volume error of the output against
-the identity's::
+the identity's. ``--synthetic`` alone registers to anny bodies given on anny's 1,229-vertex
+meshing, standing and posed, where the true 12,272-vertex mesh is known::
 
     python bench/bench_register.py [--posed] [--transfer] [--external ../shared/external]
+    python bench/bench_register.py --synthetic  # anny on its 1,229-vertex meshing
 """
 
 from __future__ import annotations
@@ -52,6 +54,45 @@ def volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     """Enclosed volume of a closed mesh, m^3 (divergence theorem)."""
     tri = vertices[faces]
     return float(np.einsum("fi,fi->f", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6)
+
+
+def synthetic() -> None:
+    """anny on its 1,229-vertex meshing, standing and posed: the true notoes mesh is known."""
+    import torch
+
+    from sst_core.body import Identity, get_body
+    from sst_core.register import register_template
+    from sst_core.surface import project_to_surface
+
+    ident = Identity("bench", {"gender": 0.2, "weight": 0.7, "height": 0.6, "muscle": 0.4})
+    coarse, fine = get_body("notoes_collapse10pc"), get_body("notoes")
+    pose = torch.zeros(1, fine.n_bones, 3)
+    for bone, rotvec in {
+        "upperarm01.L": (0, 0.6, 0),
+        "upperarm01.R": (0, -0.3, 0),
+        "upperleg01.L": (-0.5, 0, 0),
+        "lowerleg01.L": (0.6, 0, 0),
+        "spine03": (0, 0, 0.3),
+    }.items():
+        pose[0, fine.bone_labels.index(bone)] = torch.tensor(rotvec)
+    print(
+        "\n| anny on notoes_collapse10pc | registration s | resampled vs true notoes, "
+        "per vertex mean/median/p95 mm | off the true surface mean mm |"
+    )
+    print("|---|---|---|---|")
+    for name, rotvecs in (("standing", torch.zeros_like(pose)), ("posed", pose)):
+        move = torch.zeros(1, 3)
+        given = coarse.pose(coarse.rest_shape([ident]), rotvecs, move)[0].numpy()
+        truth = fine.pose(fine.rest_shape([ident]), rotvecs, move)[0].numpy()
+        mapping = register_template(given, coarse.faces)
+        resampled = mapping.to_anny(given, coarse.faces)
+        error = 1e3 * np.linalg.norm(resampled - truth, axis=1)
+        off = 1e3 * project_to_surface(resampled, truth, fine.faces).distance.mean()
+        print(
+            f"| {name} | {mapping.stats['seconds']:.0f} | {error.mean():.1f} / "
+            f"{np.median(error):.1f} / {np.percentile(error, 95):.1f} | {off:.2f} |",
+            flush=True,
+        )
 
 
 def registration(folder: pathlib.Path) -> dict:
@@ -170,6 +211,9 @@ def main(argv=None) -> None:
         "--transfer", action="store_true", help="also run the shipped model on a few pairs"
     )
     parser.add_argument(
+        "--synthetic", action="store_true", help="only anny given on another meshing"
+    )
+    parser.add_argument(
         "--posed", action="store_true", help="also register to posed meshes and compare"
     )
     parser.add_argument(
@@ -177,6 +221,9 @@ def main(argv=None) -> None:
         help="template cache folder (default: a fresh temporary one, so timings are real)",
     )
     args = parser.parse_args(argv)
+    if args.synthetic:
+        synthetic()
+        return
     folder = pathlib.Path(args.external)
     if not (folder / "smpl_demo.npz").exists():
         print(f"bench_register: {folder} has no external meshes; skipped")
