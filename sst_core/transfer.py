@@ -38,6 +38,7 @@ from sst_core.checkpoint import load_checkpoint
 from sst_core.frames import Frame, canonical_inputs, identity_frame, pose_frame
 from sst_core.inference import fast_deform
 from sst_core.model import Generator
+from sst_core.register import template_map
 from sst_core.residual import BaseResidual
 from sst_core.symmetry import mirror as mirror_image
 from sst_core.symmetry import topology_mirror_map
@@ -303,10 +304,11 @@ def predict(
     ``method(pose (B, V, 3), identity (B, V, 3)) -> (B, V, 3)`` on world coordinates,
     such as :class:`sst_core.arap.ArapMethod`.
 
-    ``sequences``: the triplets of one source body in one motion are frames of one
-    sequence, as a user's folder is: that body is prepared once (:func:`prepare_source`,
-    from its earliest frame among them) and every frame reads it. False: each frame is
-    de-posed on its own (the per-frame path). ``fit``: as :func:`prepare_source`.
+    ``sequences``: the triplets of one source body are frames of that one body moving, as
+    a user's folder is: the body is prepared once (:func:`prepare_source`, from its first
+    triplet's frame, the lowest motion and frame number) and every one of its frames reads
+    it. False: each frame is de-posed on its own (the per-frame path). ``fit``: as
+    :func:`prepare_source`.
 
     Returns
     -------
@@ -317,12 +319,12 @@ def predict(
     groups = [np.arange(n)]
     network = isinstance(model, torch.nn.Module)
     if sequences and network:
-        keys = list(zip(np.asarray(triplets.source).tolist(), np.asarray(triplets.motion).tolist()))
         order = {}
-        for i, key in enumerate(keys):
-            order.setdefault(key, []).append(i)
-        frame = np.asarray(triplets.frame)
-        groups = [np.array(sorted(rows, key=lambda i: (frame[i], i))) for rows in order.values()]
+        for i, body in enumerate(np.asarray(triplets.source).tolist()):
+            order.setdefault(body, []).append(i)
+        motion, frame = np.asarray(triplets.motion), np.asarray(triplets.frame)
+        groups = [np.array(sorted(rows, key=lambda i: (motion[i], frame[i], i)))
+                  for rows in order.values()]  # fmt: skip
     outputs, seconds = [None] * n, 0.0
     for rows in groups:
         source = None
@@ -359,6 +361,7 @@ def transfer_stream(
     source_frames: int = 1,
     fit: bool | None = None,
     mirror: bool | None = None,
+    via_anny: bool = False,
 ) -> Iterator[np.ndarray]:
     """Yield one ``(V, 3)`` output per ``(V, 3)`` input frame, in order.
 
@@ -393,7 +396,17 @@ def transfer_stream(
     mirror : bool, optional
         Also run the mirror images and average (twice the time); None: the checkpoint's
         setting.
+    via_anny : bool
+        Meshes of a template that is not anny's go through anny's topology: anny is
+        registered once to the identity (:func:`sst_core.register.template_map`, minutes,
+        cached per template; the identity must stand in an A or T pose), every mesh is
+        resampled onto anny's topology, transferred there, and mapped back.
     """
+    if via_anny:
+        yield from _via_anny(model, identity_vertices, frames, faces, batch_size, device,
+                             per_frame=per_frame, source_frames=source_frames, fit=fit,
+                             mirror=mirror)  # fmt: skip
+        return
     if batch_size < 1:
         raise ValueError(f"batch_size must be positive, got {batch_size}")
     if source_frames < 1:
@@ -408,6 +421,20 @@ def transfer_stream(
         if source is None and not per_frame:
             source = prepare_source(model, pose[:source_frames], prepared, fit=fit)
         yield from deform_world(model, pose, prepared, source).cpu().numpy()
+
+
+def _via_anny(model, identity_vertices, frames, faces, batch_size, device, **options):
+    """:func:`transfer_stream` through anny's topology (its ``via_anny``)."""
+    if faces is None:
+        raise ValueError("via_anny maps meshes by their surfaces: pass the meshes' faces")
+    identity = np.asarray(identity_vertices, dtype=np.float32)
+    faces = np.asarray(faces, dtype=np.int64)
+    template = template_map(identity, faces)  # (A, 3) <-> (V, 3), cached per template
+    resampled = (template.to_anny(np.asarray(f, dtype=np.float32), faces) for f in frames)
+    stream = transfer_stream(model, template.to_anny(identity, faces), resampled, batch_size,
+                             device, template.anny_faces, **options)  # fmt: skip
+    for out in stream:
+        yield template.from_anny(out)
 
 
 def _batches(frames: Iterable, size: int, first: int) -> Iterator[list]:

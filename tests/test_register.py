@@ -5,8 +5,11 @@ against an anny body given on another meshing (anny's 1,229-vertex topology), wh
 true 12,272-vertex surface is known.
 """
 
+import importlib
+
 import numpy as np
 import pytest
+import torch
 
 from sst_core import register as reg
 from sst_core.errors import InputError
@@ -336,3 +339,24 @@ def test_heading_follows_the_feet():
 
     assert turn(body) == pytest.approx(0, abs=3)
     assert abs(turn(body * [-1, -1, 1])) == pytest.approx(180, abs=3)  # facing +Y
+
+
+@pytest.mark.slow
+def test_transfer_via_anny_runs_on_anny_and_maps_back(coarse_registration, monkeypatch):
+    """``via_anny``: the meshes resampled onto anny, transferred there, mapped back."""
+    from sst_core.model import PRESETS, ModelConfig
+    from sst_core.residual import BaseResidual
+
+    api = importlib.import_module("sst_core.transfer")  # the module, not its function
+    mapping, vertices, faces, _ = coarse_registration
+    monkeypatch.setattr(api, "template_map", lambda v, f: mapping)  # the fixture's map
+    torch.manual_seed(0)
+    config = ModelConfig.from_dict({**PRESETS["tiny"].to_dict(), "normals": True})
+    model = BaseResidual(config).eval()
+    frames = np.stack([vertices, vertices + np.array([0.2, 0.0, 0.0], np.float32)])
+    got = api.transfer(model, vertices, frames, faces=faces, via_anny=True, fit=False)
+    anny = api.transfer(model, mapping.to_anny(vertices, faces), mapping.to_anny(frames, faces),
+                        faces=mapping.anny_faces, fit=False)  # fmt: skip
+    assert got.shape == frames.shape
+    np.testing.assert_allclose(got, mapping.from_anny(anny), atol=1e-6)
+    np.testing.assert_allclose(got[1], got[0] + np.array([0.2, 0.0, 0.0]), atol=1e-4)
