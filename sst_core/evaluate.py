@@ -33,6 +33,14 @@ from sst_core.baselines import CopyInput
 from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import SPLITS, Corpus, Triplets
 from sst_core.errors import InputError
+from sst_core.external import (
+    FOREIGN_SPLIT,
+    for_faces,
+    foreign_summary,
+    foreign_triplets,
+    run_external,
+)
+from sst_core.external import render_markdown as render_external
 from sst_core.metrics import hausdorff_batch, masked_rmse, pmd, rmse, rmse_centred
 from sst_core.model import count_parameters
 from sst_core.transfer import predict
@@ -61,12 +69,16 @@ class Report:
         Corpus digest, checkpoints (path, sha256, step, ... per seed), date, machine.
     budget : dict or None
         ``{"steps", "batch", "vertices", "seeds"}`` the trained methods share.
+    external : dict or None
+        The checks on meshes of other origins and on the held-out meshing
+        (:mod:`sst_core.external`), where they ran.
     """
 
     methods: dict
     ms_per_frame: dict
     meta: dict
     budget: dict | None = None
+    external: dict | None = None
 
     def ratios(self, reference: str = "npt", split: str = RATIO_SPLIT) -> dict:
         """``{method: {"rmse", "hausdorff"}}``: each method's means over ``reference``'s."""
@@ -84,13 +96,16 @@ class Report:
 
     def to_dict(self) -> dict:
         """JSON-ready form (the structure of ``report.json``)."""
-        return {
+        out = {
             "methods": self.methods,
             "budget": self.budget,
             "ms_per_frame": self.ms_per_frame,
             "ratios_vs_npt": {RATIO_SPLIT: self.ratios()},
             "meta": self.meta,
         }
+        if self.external is not None:
+            out["external"] = self.external
+        return out
 
 
 def parse_method(text: str) -> tuple:
@@ -227,6 +242,8 @@ def evaluate(
     budget: dict | None = None,
     mirror: bool = False,
     fit: bool = True,
+    external=None,
+    up: str | None = None,
 ) -> Report:
     """Evaluate methods on a corpus's stored evaluation triplets.
 
@@ -260,6 +277,14 @@ def evaluate(
         Models that de-pose identities fit anny to posed identities of its topology, and
         to every pose where their base reads fitted poses
         (:attr:`sst_core.residual.BaseResidual.fit_anny`); False: the learnt de-poser.
+    external : path-like, optional
+        Run the checks of :mod:`sst_core.external` on this folder (TOSCA, SMPL demo) for
+        every method and the ARAP and copy baselines, into :attr:`Report.external`; an
+        absent folder is recorded as skipped. ``splits`` may also name
+        ``val_foreign_template`` (:func:`sst_core.external.foreign_triplets`), whose
+        summary lands there too.
+    up : str, optional
+        Up axis of the external files, ``"y"`` or ``"z"``; ``None``: decided per file.
 
     Returns
     -------
@@ -280,7 +305,12 @@ def evaluate(
         from sst_core.arap import ArapMethod
 
         models[ARAP] = [ArapMethod(corpus.faces)]
-    data = {split: corpus.eval_triplets(split) for split in splits}
+    data, faces = {}, {}
+    for split in splits:
+        if split == FOREIGN_SPLIT:
+            data[split], faces[split] = foreign_triplets(corpus)
+        else:
+            data[split], faces[split] = corpus.eval_triplets(split), corpus.faces
     methods, ms_per_frame = {}, {}
     runs = sum(len(v) for v in models.values())
     bar = tqdm(total=runs * len(splits), desc="sst-eval", disable=not progress)
@@ -290,7 +320,8 @@ def evaluate(
             by_split = {}
             for split, triplets in data.items():
                 bar.set_postfix_str(f"{name}/{split}")
-                pred, spent = predict(model, triplets, batch_size, device, corpus.faces)
+                method = for_faces(model, faces[split])
+                pred, spent = predict(method, triplets, batch_size, device, faces[split])
                 by_split[split] = split_metrics(pred, triplets.gt)
                 if split == "detail":
                     by_split[split].update(detail_metrics(pred, triplets, corpus))
@@ -323,7 +354,14 @@ def evaluate(
             "torch": torch.__version__,
         },
     }
-    return Report(methods=methods, ms_per_frame=ms_per_frame, meta=meta, budget=budget)
+    report = Report(methods=methods, ms_per_frame=ms_per_frame, meta=meta, budget=budget)
+    if external is not None:
+        networks = {name: seeds[0] for name, seeds in models.items()}
+        report.external = run_external(networks, external, up)
+    if FOREIGN_SPLIT in data:
+        report.external = report.external or {}
+        report.external[FOREIGN_SPLIT] = foreign_summary(methods)
+    return report
 
 
 # -- rendering ------------------------------------------------------------------------------
@@ -394,6 +432,8 @@ def render_markdown(report: Report) -> str:
             "|---|---|---|",
         ]
         lines += [f"| {n} | {r['rmse']:.2f} | {r['hausdorff']:.2f} |" for n, r in ratios.items()]
+    if report.external is not None:
+        lines += render_external(report.external).rstrip("\n").split("\n")
     checkpoints = report.meta["checkpoints"]
     if checkpoints:
         lines += ["", "## Checkpoints", "", "| method | kind | step | parameters | sha256 |"]

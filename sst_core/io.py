@@ -4,7 +4,8 @@ Vertex order is the correspondence between meshes, so nothing here merges or reo
 vertices (STL, which stores no shared vertices, is the one exception, see
 :func:`read_mesh`). Every problem with a user's file is an :class:`InputError` whose message
 is one line naming the file. Our convention (as the body model's): metres, Z up, the body
-facing -Y.
+facing -Y. A file's up axis is decided once for a whole set of meshes
+(:func:`decide_files_up`, :mod:`sst_core.upaxis`), never per file, so no pose is refused.
 """
 
 import dataclasses
@@ -18,10 +19,19 @@ import trimesh
 
 from sst_core.atomic import atomic_write_bytes
 from sst_core.errors import InputError
+from sst_core.upaxis import (  # noqa: F401  (the rotations are re-exported)
+    PROBE_FRAMES,
+    UP_AXES,
+    UpAxis,
+    decide_up,
+    upright_votes,
+    y_up_to_z_up,
+    z_up_to_y_up,
+)
 
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".stl", ".glb", ".gltf")
 WRITE_SUFFIXES = (".ply", ".obj")
-HUMAN_HEIGHT_M = (0.4, 2.5)  # what a body's extent along the up axis may be, in metres
+HUMAN_SIZE_M = (0.4, 2.5)  # what a body's largest extent may be, in metres, in any pose
 _UNIT_SCALES = (("centimetres", 100.0), ("millimetres", 1000.0))
 
 
@@ -168,47 +178,30 @@ def _check_count(path, n: int, expect_vertices: int | None, expected_by: str | N
     raise InputError(path, f"has {n:,} vertices; {by} {expect_vertices:,}{hint}")
 
 
-def y_up_to_z_up(vertices: np.ndarray) -> np.ndarray:
-    """Turn Y-up coordinates into ours: ``(x, y, z) -> (x, -z, y)``, +90 degrees about X.
+def _check_size(path, vertices: np.ndarray) -> None:
+    """Refuse a body not in metres; ``vertices`` (T, V, 3), checked on the median frame.
 
-    Y-up files (glTF, most DCC exports) have the body facing +Z; after this it faces -Y
-    with Z up, as the body model does.
+    The largest extent along any axis is what is read, so a frame of someone lying down
+    or crouching passes as well as a standing one; which way is up is not decided here
+    (:mod:`sst_core.upaxis`).
     """
-    return np.stack([vertices[..., 0], -vertices[..., 2], vertices[..., 1]], axis=-1)  # (..., 3)
-
-
-def z_up_to_y_up(vertices: np.ndarray) -> np.ndarray:
-    """Back to a Y-up file's frame: ``(x, y, z) -> (x, z, -y)``, inverse of :func:`y_up_to_z_up`."""
-    return np.stack([vertices[..., 0], vertices[..., 2], -vertices[..., 1]], axis=-1)  # (..., 3)
-
-
-def _check_body(path, vertices: np.ndarray, y_up: bool) -> None:
-    """Refuse a body that is not Z-up or not in metres; ``vertices`` (T, V, 3), Z-up already."""
-    # Median over frames of each frame's bounding box, so a frame lying down or a walk
-    # travelling far does not decide it. Height is along Z, depth along Y.
-    extent = np.median(vertices.max(axis=1) - vertices.min(axis=1), axis=0)  # (3,)
-    depth, height = float(extent[1]), float(extent[2])
-    if depth > height:
-        axes = f"extent {height:.3g} along the up axis, {depth:.3g} front to back"
-        if y_up:
-            raise InputError(path, f"looks Z-up already ({axes} after --y-up); drop --y-up")
-        raise InputError(path, f"looks Y-up (extent {depth:.3g} along Y, {height:.3g} along Z); "
-                               "pass --y-up to convert")
-    low, high = HUMAN_HEIGHT_M
-    if low <= height <= high:
+    extent = np.median((vertices.max(axis=1) - vertices.min(axis=1)).max(axis=-1))
+    size = float(extent)
+    low, high = HUMAN_SIZE_M
+    if low <= size <= high:
         return
     for unit, scale in _UNIT_SCALES:
-        if low * scale <= height <= high * scale:
-            raise InputError(path, f"looks like {unit} (height {height:,.0f}); convert to metres")
-    raise InputError(
-        path, f"height {height:.3g} is not a human's {low} to {high} m; check the units"
-    )
+        if low * scale <= size <= high * scale:
+            raise InputError(path, f"looks like {unit} (largest extent {size:,.0f}); "
+                                   "convert to metres")
+    raise InputError(path, f"largest extent {size:.3g} is not a human's {low} to {high} m; "
+                           "check the units")
 
 
 def read_mesh(
     path,
     *,
-    y_up: bool = False,
+    up: str = "z",
     expect_vertices: int | None = None,
     expected_by: str | None = None,
 ) -> Mesh:
@@ -224,9 +217,10 @@ def read_mesh(
     ----------
     path : str or os.PathLike
         The mesh file (one of :data:`MESH_SUFFIXES`).
-    y_up : bool
-        The file is Y up (facing +Z): rotate into our Z up, facing -Y
-        (:func:`y_up_to_z_up`).
+    up : str
+        The file's up axis, ``"z"`` (ours: as stored) or ``"y"`` (Y up, facing +Z:
+        rotated into our Z up, facing -Y, :func:`~sst_core.upaxis.y_up_to_z_up`). Decide
+        it once for a set of meshes with :func:`decide_files_up`, not per file.
     expect_vertices : int, optional
         Refuse a mesh with another vertex count, e.g. the model template's.
     expected_by : str, optional
@@ -241,21 +235,20 @@ def read_mesh(
     ------
     InputError
         Missing, unreadable or truncated file, no faces, several meshes in a scene, wrong
-        vertex count, non-finite coordinates, Y up without ``y_up`` (or Z up with it), or a
-        height that looks like centimetres or millimetres.
+        vertex count, non-finite coordinates, or a size that looks like centimetres or
+        millimetres. A body's pose is never a reason.
 
     Examples
     --------
-    >>> mesh = read_mesh("scan.obj", y_up=True, expect_vertices=12272)  # doctest: +SKIP
+    >>> mesh = read_mesh("scan.obj", up="y", expect_vertices=12272)  # doctest: +SKIP
     >>> mesh.vertices.shape  # doctest: +SKIP
     (12272, 3)
     """
     path = pathlib.Path(path)
     vertices, faces = _load(path)
     _check_count(path, len(vertices), expect_vertices, expected_by)
-    if y_up:
-        vertices = y_up_to_z_up(vertices)
-    _check_body(path, vertices[None], y_up)
+    vertices = UpAxis(up).to_z_up(vertices)
+    _check_size(path, vertices[None])
     return Mesh(vertices=vertices, faces=faces, path=path)
 
 
@@ -281,7 +274,7 @@ def _frame_files(folder: pathlib.Path) -> list:
 def read_sequence(
     folder,
     *,
-    y_up: bool = False,
+    up: str = "z",
     expect_vertices: int | None = None,
     expected_by: str | None = None,
     max_frames: int | None = None,
@@ -290,13 +283,13 @@ def read_sequence(
 
     Every frame is read as by :func:`read_mesh` and must have the first frame's vertex
     count and faces. Hidden files and files of other suffixes are ignored; the folder must
-    hold one mesh format only. The up-axis and units checks use the median frame.
+    hold one mesh format only. The units check uses the median frame.
 
     Parameters
     ----------
     folder : str or os.PathLike
         The folder of frames.
-    y_up, expect_vertices, expected_by
+    up, expect_vertices, expected_by
         As for :func:`read_mesh`.
     max_frames : int, optional
         Read only the first ``max_frames`` frames.
@@ -322,9 +315,8 @@ def read_sequence(
     paths = sequence_files(folder, max_frames)
     checked = list(_checked_frames(paths, expect_vertices, expected_by))
     vertices = np.stack([v for _, v, _ in checked])  # (T, V, 3)
-    if y_up:
-        vertices = y_up_to_z_up(vertices)
-    _check_body(folder, vertices, y_up)
+    vertices = UpAxis(up).to_z_up(vertices)
+    _check_size(folder, vertices)
     return Sequence(vertices=vertices, faces=checked[0][2], paths=paths)
 
 
@@ -333,6 +325,44 @@ def sequence_files(folder, max_frames: int | None = None) -> list:
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"max_frames must be at least 1, got {max_frames}")
     return _frame_files(pathlib.Path(folder))[:max_frames]
+
+
+def decide_files_up(identity, seq_dir=None, given: str | None = None) -> UpAxis:
+    """The up axis of an identity file and its sequence folder, decided once for both.
+
+    The identity is read as stored; the frames only if it cannot tell (at most
+    :data:`~sst_core.upaxis.PROBE_FRAMES` of them, evenly spaced). See
+    :func:`sst_core.upaxis.decide_up` for the rule.
+
+    Parameters
+    ----------
+    identity : str or os.PathLike
+        The identity mesh file.
+    seq_dir : str or os.PathLike, optional
+        The folder of frames.
+    given : str, optional
+        ``"y"`` or ``"z"`` from ``--y-up`` / ``--z-up``: taken as it is, nothing read.
+
+    Returns
+    -------
+    UpAxis
+
+    Raises
+    ------
+    InputError
+        A file that cannot be read, or a set that really is ambiguous.
+    """
+    if given is not None:
+        if given not in UP_AXES:
+            raise ValueError(f"given must be one of {UP_AXES} or None, got {given!r}")
+        return decide_up(None, given=given)
+    vertices, _ = _load(pathlib.Path(identity))
+    frames = None
+    if seq_dir is not None and not upright_votes(vertices):
+        paths = sequence_files(seq_dir)
+        pick = np.unique(np.linspace(0, len(paths) - 1, min(len(paths), PROBE_FRAMES)).round())
+        frames = [_load(paths[int(i)])[0] for i in pick]
+    return decide_up(vertices, frames, path=seq_dir if frames else identity)
 
 
 def _checked_frames(paths: list, expect_vertices, expected_by):
@@ -354,26 +384,26 @@ def _checked_frames(paths: list, expect_vertices, expected_by):
 def iter_sequence(
     folder,
     *,
-    y_up: bool = False,
+    up: str = "z",
     expect_vertices: int | None = None,
     expected_by: str | None = None,
     max_frames: int | None = None,
 ):
     """Read a sequence folder lazily, one frame at a time (bounded memory).
 
-    The checks are those of :func:`read_sequence`, except that the up-axis and units
-    checks look at each frame rather than the median one.
+    The checks are those of :func:`read_sequence`, except that the units check looks at
+    each frame rather than the median one (its largest extent, whatever the pose).
 
     Yields
     ------
     tuple
         ``(path, vertices (V, 3) float32)`` per frame, in natural order.
     """
+    up_axis = UpAxis(up)
     paths = sequence_files(folder, max_frames)
     for path, vertices, _ in _checked_frames(paths, expect_vertices, expected_by):
-        if y_up:
-            vertices = y_up_to_z_up(vertices)
-        _check_body(path, vertices[None], y_up)
+        vertices = up_axis.to_z_up(vertices)
+        _check_size(path, vertices[None])
         yield path, vertices
 
 

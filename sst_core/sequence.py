@@ -2,8 +2,9 @@
 
 Outputs go to a staging folder that is renamed into place when every frame is done, so
 a bad frame (each is checked as it is read, once) or an interruption leaves the output
-folder as it was. Outputs are written in the inputs' own frame: Y up when read with
-``y_up``, wherever the frames stand and whichever way they face.
+folder as it was. Outputs are written in the inputs' own frame: Y up when the inputs are
+(decided once for the identity and the frames, :func:`sst_core.io.decide_files_up`),
+wherever the frames stand and whichever way they face.
 """
 
 from __future__ import annotations
@@ -16,11 +17,11 @@ from sst_core.atomic import atomic_folder
 from sst_core.checkpoint import load_checkpoint
 from sst_core.io import (
     WRITE_SUFFIXES,
+    decide_files_up,
     iter_sequence,
     read_mesh,
     sequence_files,
     write_mesh,
-    z_up_to_y_up,
 )
 from sst_core.transfer import load_pretrained, transfer_stream
 
@@ -33,7 +34,7 @@ def transfer_files(
     batch_size: int = 8,
     device: str | None = None,
     force: bool = False,
-    y_up: bool = False,
+    up: str | None = None,
     progress: bool = True,
     mirror: bool = False,
     fit: bool = True,
@@ -57,8 +58,10 @@ def transfer_files(
         ``cpu`` or ``cuda``.
     force : bool
         Replace an existing output folder.
-    y_up : bool
-        Inputs are Y up; outputs are written Y up too.
+    up : str, optional
+        The inputs' up axis, ``"y"`` or ``"z"``; outputs are written in the same frame.
+        ``None``: decided once from the identity, else from the whole set
+        (:func:`sst_core.io.decide_files_up`).
     progress : bool
         Show a progress bar.
     mirror : bool
@@ -84,7 +87,8 @@ def transfer_files(
         model.fit_anny = fit
     if device is not None:
         model = model.to(device)
-    ident = read_mesh(identity, y_up=y_up)
+    up_axis = decide_files_up(identity, seq_dir, given=up)
+    ident = read_mesh(identity, up=up_axis.axis)
     expect = {
         "expect_vertices": len(ident.vertices),
         "expected_by": f"the identity {Path(identity).name} has",
@@ -93,7 +97,7 @@ def transfer_files(
     out_dir = Path(out_dir)
     written = []
     with atomic_folder(out_dir, force=force) as staging:
-        frames = (v for _, v in iter_sequence(seq_dir, y_up=y_up, **expect))
+        frames = (v for _, v in iter_sequence(seq_dir, up=up_axis.axis, **expect))
         outputs = transfer_stream(
             model, ident.vertices, frames, batch_size, device, faces=ident.faces
         )
@@ -102,8 +106,7 @@ def transfer_files(
             for path, vertices in zip(paths, outputs):
                 writable = path.suffix.lower() in WRITE_SUFFIXES
                 name = path.name if writable else path.with_suffix(".ply").name
-                vertices = z_up_to_y_up(vertices) if y_up else vertices
-                write_mesh(staging / name, vertices, ident.faces)
+                write_mesh(staging / name, up_axis.from_z_up(vertices), ident.faces)
                 written.append(out_dir / name)
                 bar.update(1)
         except BaseException:

@@ -1,18 +1,25 @@
 """``sst-eval --corpus DIR --method NAME=CKPT ... [--copy-floor] --out DIR``: the Table-1 report.
 
 Writes ``report.md``, ``report.csv``, ``report.json`` and ``report.png`` into ``--out``;
-existing ones are replaced only with ``--force``.
+existing ones are replaced only with ``--force``. The external checks
+(:mod:`sst_core.external`) land in ``report.json`` under ``external``.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
+from sst_core import upaxis
 from sst_core.cli.common import run
 from sst_core.corpus import SPLITS
 from sst_core.errors import InputError
 from sst_core.evaluate import check_targets, evaluate, parse_method, write_report
+from sst_core.external import FOREIGN_FROM, FOREIGN_SPLIT, default_root, missing
+from sst_core.upaxis import given_up
+
+EVAL_SPLITS = (*SPLITS, FOREIGN_SPLIT)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -34,7 +41,15 @@ def parser() -> argparse.ArgumentParser:
                    help="add every method of a Table-1 schedule folder (python -m "
                    "sst_core.schedule), seeds averaged, and record its budget")  # fmt: skip
     p.add_argument("--out", required=True, help="folder for report.{md,csv,json,png}")
-    p.add_argument("--splits", nargs="+", default=list(SPLITS), choices=list(SPLITS))
+    p.add_argument("--splits", nargs="+", default=list(EVAL_SPLITS), choices=list(EVAL_SPLITS),
+                   help=f"default: all ({FOREIGN_SPLIT}: {FOREIGN_FROM} resampled onto the "
+                   "held-out meshing, sst_core.meshing)")  # fmt: skip
+    p.add_argument("--external", type=Path, default=None, metavar="DIR",
+                   help="folder of the external meshes (TOSCA, SMPL demo) checked for every "
+                   "method, ARAP and copying the source (default: $SST_EXTERNAL, else "
+                   "shared/external beside the repository; skipped with a note if absent)")
+    p.add_argument("--no-external", action="store_true", help="skip the external checks")
+    upaxis.add_arguments(p)
     p.add_argument("--batch", type=int, default=4, help="triplets per forward pass")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     p.add_argument("--force", action="store_true", help="overwrite an existing report")
@@ -73,10 +88,17 @@ def _main(argv) -> int:
                 raise InputError(None, f"--method {name!r} is also in --schedule")
             checkpoints[name] = paths
     check_targets(args.out, force=args.force)  # fail before the long part
+    external = None
+    if not args.no_external:
+        external = args.external if args.external is not None else default_root()
+        reason = missing(external)
+        if reason:
+            print(f"sst-eval: {reason}; external checks skipped", file=sys.stderr)
     report = evaluate(
         args.corpus, checkpoints, copy_floor=args.copy_floor, splits=args.splits,
         batch_size=args.batch, device=args.device, arap=args.arap, budget=budget,
-        mirror=args.mirror, fit=not args.no_fit,
+        mirror=args.mirror, fit=not args.no_fit, external=external,
+        up=given_up(args.y_up, args.z_up),
     )  # fmt: skip
     for path in write_report(report, args.out, force=args.force):
         print(f"wrote {path}")

@@ -5,8 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from sst_core import upaxis
 from sst_core.cli.common import run
+from sst_core.io import decide_files_up
 from sst_core.sequence import transfer_files
+from sst_core.upaxis import given_up
 
 
 def parser() -> argparse.ArgumentParser:
@@ -18,8 +21,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: shipped)")
     p.add_argument("--batch", type=int, default=8, help="frames per forward pass")
     p.add_argument("--device", default=None, choices=["cpu", "cuda"])
-    p.add_argument("--y-up", action="store_true", help="inputs are Y up; convert to Z up")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    upaxis.add_arguments(p)
     p.add_argument(
         "--mirror",
         action="store_true",
@@ -39,9 +42,12 @@ def _main(argv) -> int:
     args = parser().parse_args(argv)
     if args.batch < 1:
         parser().error("--batch must be at least 1")
+    up = decide_files_up(args.identity, args.seq_dir, given_up(args.y_up, args.z_up))
+    if up.note(args.identity):
+        print(f"sst-transfer: {up.note(args.identity)}", file=sys.stderr)
     written = transfer_files(
         args.identity, args.seq_dir, args.out, checkpoint=args.checkpoint,
-        batch_size=args.batch, device=args.device, force=args.force, y_up=args.y_up,
+        batch_size=args.batch, device=args.device, force=args.force, up=up.axis,
         mirror=args.mirror, fit=not args.no_fit,
     )  # fmt: skip
     print(f"wrote {len(written)} frames to {args.out}")
