@@ -16,6 +16,7 @@ from sst_core.io import (
     write_mesh,
     write_sequence,
 )
+from sst_core.upaxis import given_up
 
 
 @pytest.fixture(scope="module")
@@ -173,20 +174,97 @@ def test_y_up_is_rotated_to_z_up(tmp_path, body):
     vertices, faces = body  # Z up, facing -Y
     y_up = np.stack([vertices[:, 0], vertices[:, 2], -vertices[:, 1]], axis=1)  # facing +Z
     path = write_mesh(tmp_path / "yup.ply", y_up, faces)
-    with pytest.raises(InputError) as e:
-        read_mesh(path)
-    error(e, path, "looks Y-up", "--y-up")
-    np.testing.assert_allclose(read_mesh(path, y_up=True).vertices, vertices, atol=1e-7)
+    np.testing.assert_allclose(read_mesh(path).vertices, y_up, atol=1e-7)  # as stored
+    np.testing.assert_allclose(read_mesh(path, up="y").vertices, vertices, atol=1e-7)
     np.testing.assert_allclose(io.y_up_to_z_up(np.float32([[1, 2, 3]])), [[1, -3, 2]])
     seq_path = write_sequence(tmp_path / "seq", y_up[None], faces, ["f.ply"])[0].parent
-    np.testing.assert_allclose(read_sequence(seq_path, y_up=True).vertices[0], vertices, atol=1e-7)
+    np.testing.assert_allclose(read_sequence(seq_path, up="y").vertices[0], vertices, atol=1e-7)
+    up = io.decide_files_up(path, seq_path)
+    assert (up.axis, up.automatic) == ("y", True)
+    assert "Y up" in up.note("yup.ply") and "--z-up" in up.note("yup.ply")
+    assert io.decide_files_up(tmp_path / "missing.ply", given="z").axis == "z"  # nothing read
 
 
-def test_y_up_on_a_z_up_file(tmp_path, body):
-    path = write_mesh(tmp_path / "zup.ply", *body)
+def crouched(vertices):
+    """A Z-up body squashed to a crouch: as deep as it is tall, so alone it cannot tell."""
+    return vertices * np.float32([1.0, 2.0, 0.55])  # (V, 3)
+
+
+def lying(vertices):
+    """A Z-up body lying on its back along Y: alone it would look Y up."""
+    return np.stack([vertices[:, 0], vertices[:, 2], vertices[:, 1]], axis=1)  # (V, 3)
+
+
+def test_crouching_and_lying_z_up_frames_are_accepted(tmp_path, body):
+    """The standing identity decides once; a crouching or lying frame is never refused."""
+    vertices, faces = body
+    assert io.upright_votes(crouched(vertices)) == 0 and io.upright_votes(lying(vertices)) == -1
+    identity = write_mesh(tmp_path / "identity.ply", vertices, faces)
+    frames = np.stack([vertices, crouched(vertices), lying(vertices)])  # (3, V, 3)
+    seq = write_sequence(tmp_path / "seq", frames, faces, ["a.ply", "b.ply", "c.ply"])[0].parent
+    up = io.decide_files_up(identity, seq)
+    assert (up.axis, up.basis) == ("z", "the standing identity")
+    assert up.note("identity.ply") is None  # automatic Z says nothing
+    np.testing.assert_array_equal(read_sequence(seq, up=up.axis).vertices, frames)
+    assert len(list(io.iter_sequence(seq, up=up.axis))) == 3
+    read_mesh(seq / "c.ply")  # a lying frame alone is read as stored
+
+
+@pytest.mark.parametrize("axis", ["z", "y"])
+def test_the_set_decides_when_the_identity_cannot_tell(tmp_path, body, axis):
+    vertices, faces = body
+    to_file = io.UpAxis(axis).from_z_up
+    identity = write_mesh(tmp_path / "identity.ply", to_file(crouched(vertices)), faces)
+    frames = to_file(np.stack([vertices, vertices + 0.1, crouched(vertices)]))
+    seq = write_sequence(tmp_path / "seq", frames, faces, ["a.ply", "b.ply", "c.ply"])[0].parent
+    up = io.decide_files_up(identity, seq)
+    assert up.axis == axis and up.automatic and "2 of the 2 upright" in up.basis
+
+
+def test_an_ambiguous_set_asks_for_an_axis(tmp_path, body):
+    vertices, faces = body
+    identity = write_mesh(tmp_path / "identity.ply", crouched(vertices), faces)
+    frames = np.stack([crouched(vertices), crouched(vertices) + 0.1])
+    seq = write_sequence(tmp_path / "seq", frames, faces, ["a.ply", "b.ply"])[0].parent
     with pytest.raises(InputError) as e:
-        read_mesh(path, y_up=True)
-    error(e, path, "Z-up already", "drop --y-up")
+        io.decide_files_up(identity, seq)
+    error(e, seq, "cannot tell the up axis", "--y-up or --z-up")
+    assert io.decide_files_up(identity, seq, given="z").axis == "z"
+
+
+def naive_votes(meshes) -> list:
+    """One mesh at a time, in plain Python."""
+    out = []
+    for mesh in meshes:
+        lo = [min(p[k] for p in mesh) for k in range(3)]
+        hi = [max(p[k] for p in mesh) for k in range(3)]
+        ext = [h - low for h, low in zip(hi, lo)]
+        vote = 0
+        if ext[2] >= 1.5 * ext[1] and ext[2] >= 0.6 * max(ext):
+            vote = 1
+        if ext[1] >= 1.5 * ext[2] and ext[1] >= 0.6 * max(ext):
+            vote = -1
+        out.append(vote)
+    return out
+
+
+def test_upright_votes_match_a_naive_loop():
+    rng = np.random.default_rng(0)
+    meshes = rng.normal(size=(64, 20, 3)) * rng.uniform(0.1, 2.0, size=(64, 1, 3))
+    assert io.upright_votes(meshes).tolist() == naive_votes(meshes.tolist())
+    assert io.upright_votes(meshes[0]).shape == ()
+
+
+def test_rotations_invert_each_other():
+    x = np.random.default_rng(1).normal(size=(4, 5, 3))
+    np.testing.assert_allclose(io.z_up_to_y_up(io.y_up_to_z_up(x)), x)
+    up = io.UpAxis("y")
+    np.testing.assert_allclose(up.from_z_up(up.to_z_up(x)), x)
+    with pytest.raises(ValueError):
+        io.UpAxis("x")
+    assert [given_up(), given_up(y_up=True), given_up(z_up=True)] == [None, "y", "z"]
+    with pytest.raises(InputError):
+        given_up(True, True)
 
 
 # -- validation -------------------------------------------------------------------------------
@@ -292,9 +370,9 @@ def test_vertex_count_against_the_identity(tmp_path, body):
 @pytest.mark.parametrize(
     "scale, words",
     [
-        (100.0, ["looks like centimetres (height 162)", "convert to metres"]),
-        (1000.0, ["looks like millimetres (height 1,623)", "convert to metres"]),
-        (10.0, ["height 16.2 is not a human's", "check the units"]),
+        (100.0, ["looks like centimetres (largest extent 162)", "convert to metres"]),
+        (1000.0, ["looks like millimetres (largest extent 1,623)", "convert to metres"]),
+        (10.0, ["largest extent 16.2 is not a human's", "check the units"]),
     ],
 )
 def test_units(tmp_path, body, scale, words):

@@ -155,17 +155,77 @@ def test_console_script_has_no_traceback(tiny_example, tmp_path):
 
 def test_y_up_inputs_give_y_up_outputs(tiny_example, tiny_checkpoint, tmp_path, capsys):
     """With --y-up, outputs come back in the user's own frame, equal to the Z-up run turned."""
+    y_ident, y_seq = y_up_copy(tmp_path, tiny_example)
+    ckpt = ("--checkpoint", tiny_checkpoint)
+    assert run(capsys, tiny_example.identity, tiny_example.seq, "-o", tmp_path / "z", *ckpt)[0] == 0
+    assert run(capsys, y_ident, y_seq, "-o", tmp_path / "y", "--y-up", *ckpt)[0] == 0
+    names = sorted(p.name for p in y_seq.iterdir())
+    z_out = np.stack([trimesh.load(tmp_path / "z" / n, process=False).vertices for n in names])
+    y_out = np.stack([trimesh.load(tmp_path / "y" / n, process=False).vertices for n in names])
+    np.testing.assert_allclose(y_out, z_up_to_y_up(z_out), atol=1e-5)
+
+
+def y_up_copy(tmp_path, tiny_example) -> tuple:
+    """The tiny example written Y up: ``(identity file, frames folder)``."""
     seq = read_sequence(tiny_example.seq)
     ident = read_mesh(tiny_example.identity)
     y_seq = tmp_path / "y_seq"
     y_seq.mkdir()
     for path, v in zip(seq.paths, seq.vertices):
         write_mesh(y_seq / path.name, z_up_to_y_up(v), seq.faces)
-    y_ident = write_mesh(tmp_path / "y_identity.ply", z_up_to_y_up(ident.vertices), ident.faces)
+    return write_mesh(tmp_path / "y_identity.ply", z_up_to_y_up(ident.vertices), ident.faces), y_seq
+
+
+def test_y_up_is_decided_from_the_identity_and_said_in_one_line(
+    tiny_example, tiny_checkpoint, tmp_path, capsys
+):
+    y_ident, y_seq = y_up_copy(tmp_path, tiny_example)
     ckpt = ("--checkpoint", tiny_checkpoint)
-    assert run(capsys, tiny_example.identity, tiny_example.seq, "-o", tmp_path / "z", *ckpt)[0] == 0
-    assert run(capsys, y_ident, y_seq, "-o", tmp_path / "y", "--y-up", *ckpt)[0] == 0
-    names = [p.name for p in seq.paths]
-    z_out = np.stack([trimesh.load(tmp_path / "z" / n, process=False).vertices for n in names])
-    y_out = np.stack([trimesh.load(tmp_path / "y" / n, process=False).vertices for n in names])
-    np.testing.assert_allclose(y_out, z_up_to_y_up(z_out), atol=1e-5)
+    assert run(capsys, y_ident, y_seq, "-o", tmp_path / "given", "--y-up", *ckpt)[0] == 0
+    status, err = run(capsys, y_ident, y_seq, "-o", tmp_path / "auto", *ckpt)
+    assert status == 0, err
+    notes = [line for line in on_screen(err) if "Y up" in line]
+    assert len(notes) == 1 and "y_identity.ply" in notes[0] and "--z-up" in notes[0]
+    for f in (tmp_path / "given").iterdir():
+        assert f.read_bytes() == (tmp_path / "auto" / f.name).read_bytes()
+    status, err = run(capsys, tiny_example.identity, tiny_example.seq, "-o", tmp_path / "z", *ckpt)
+    assert status == 0 and "Y up" not in err  # automatic Z says nothing
+
+
+def test_a_crouching_frame_is_accepted(tiny_example, tiny_checkpoint, tmp_path, capsys):
+    seq = tmp_path / "seq"
+    shutil.copytree(tiny_example.seq, seq)
+    frame = sorted(seq.iterdir())[2]
+    mesh = read_mesh(frame)
+    write_mesh(frame, mesh.vertices * np.float32([1.0, 2.0, 0.55]), mesh.faces, force=True)
+    status, err = run(capsys, tiny_example.identity, seq, "-o", tmp_path / "o",
+                      "--checkpoint", tiny_checkpoint)  # fmt: skip
+    assert status == 0, err
+    assert len(list((tmp_path / "o").iterdir())) == len(list(seq.iterdir()))
+
+
+def test_an_ambiguous_set_exits_2_and_writes_nothing(
+    tiny_example, tiny_checkpoint, tmp_path, capsys
+):
+    def squashed(v):  # as deep as tall: no mesh of the set tells which way is up
+        extent = v.max(0) - v.min(0)
+        return v * np.float32([1.0, 0.8 / extent[1], 0.8 / extent[2]])
+
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    for path in sorted(tiny_example.seq.iterdir()):
+        mesh = read_mesh(path)
+        write_mesh(seq / path.name, squashed(mesh.vertices), mesh.faces)
+    ident = read_mesh(tiny_example.identity)
+    identity = write_mesh(tmp_path / "crouched.ply", squashed(ident.vertices), ident.faces)
+    out = tmp_path / "o"
+    status, err = run(capsys, identity, seq, "-o", out, "--checkpoint", tiny_checkpoint)
+    shown = on_screen(err)
+    assert status == 2 and len(shown) == 1 and "--y-up or --z-up" in shown[0], err
+    assert not out.exists()
+    status, err = run(capsys, identity, seq, "-o", out, "--checkpoint", tiny_checkpoint,
+                      "--z-up")  # fmt: skip
+    assert status == 0, err
+    with pytest.raises(SystemExit) as e:
+        main([str(identity), str(seq), "-o", str(tmp_path / "x"), "--y-up", "--z-up"])
+    assert e.value.code == 2
