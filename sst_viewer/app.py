@@ -129,12 +129,13 @@ def write_outputs(explorer: Explorer, outputs: Outputs) -> list:
 
 
 def load_data(identity, seq_dir, gt_dir=None, *, methods=(), cache_dir=None,
-              batch_size: int = 8) -> ViewerData:
+              batch_size: int = 8, up: str | None = None) -> ViewerData:
     """Inputs and one lazy track per method; nothing is read or transferred yet.
 
     ``methods`` are :class:`~sst_viewer.methods.MethodSpec`; none: the shipped model.
+    ``up``: the files' up axis (:func:`~sst_viewer.loader.load_inputs`).
     """
-    inputs = load_inputs(identity, seq_dir, gt_dir)
+    inputs = load_inputs(identity, seq_dir, gt_dir, up=up)
     specs = list(methods) or [MethodSpec(DEFAULT_NAME)]
     tracks = tuple(
         method_track(spec, inputs, cache_dir=cache_dir, batch_size=batch_size) for spec in specs
@@ -153,11 +154,13 @@ def open_viewer(
     cache_dir=None,
     batch_size: int = 8,
     force_offscreen: bool = False,
+    up: str | None = None,
 ) -> list:
     """Write ``outputs`` off-screen (only their frames computed) or open the window.
 
     The window opens as soon as frame 0 is computed and fills in the rest in the
     background.  ``force_offscreen`` renders without the display even where one is set.
+    ``up``: the files' up axis, ``"y"`` or ``"z"``, ``None`` to decide it from them.
 
     Returns
     -------
@@ -175,7 +178,7 @@ def open_viewer(
     outputs.check()
     backend.prepare(off_screen=outputs.any, force=force_offscreen)
     data = load_data(identity, seq_dir, gt_dir, methods=methods, cache_dir=cache_dir,
-                     batch_size=batch_size)
+                     batch_size=batch_size, up=up)
     outputs.check(data.n_frames)
     if outputs.any:
         data.ensure(outputs.needed_frames(data.n_frames))

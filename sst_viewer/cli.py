@@ -1,7 +1,9 @@
 """``sst-view``: parse the command line and call :mod:`sst_viewer.app`.
 
-Bad input (a missing or malformed mesh, mismatched vertex counts, an existing output
-without ``--force``, no display for a window) is one line on stderr and exit status 2.
+Bad input (a missing or malformed mesh, mismatched vertex counts, an up axis that cannot
+be told, an existing output without ``--force``, no display for a window) is one line on
+stderr and exit status 2. Y-up meshes (``--y-up``, or decided once from the standing
+identity) are shown upright.
 """
 
 from __future__ import annotations
@@ -9,11 +11,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import re
+import sys
 from pathlib import Path
 
+from sst_core import upaxis
 from sst_core.body import PHENOTYPE_KEYS
 from sst_core.cli.common import run
 from sst_core.demo import DEMO
+from sst_core.io import decide_files_up
+from sst_core.upaxis import given_up
 from sst_viewer import app, explore
 from sst_viewer.backend import NoDisplayError
 from sst_viewer.config import ViewerConfig
@@ -90,6 +96,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--cache-dir", type=Path, help="model-output cache, one file per frame "
                    "(default $SST_CACHE/viewer, else ~/.cache/sst/viewer)")
     p.add_argument("--batch-size", type=_positive(int), default=8)
+    upaxis.add_arguments(p)
     p.add_argument("--mirror", action="store_true", help="models average each answer with "
                    "their mirror image's (twice the time; not with --explore)")
     p.add_argument("--no-fit", action="store_true", help="models de-pose a posed identity "
@@ -112,9 +119,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _explore(p, args, config: ViewerConfig, outputs: app.Outputs) -> None:
-    if args.identity or args.seq_dir or args.gt or args.method or args.output or args.mirror:
+    if (args.identity or args.seq_dir or args.gt or args.method or args.output or args.mirror
+            or args.y_up or args.z_up):
         p.error("--explore builds its own identity and frames: no IDENTITY, SEQ_DIR, --gt, "
-                "--method, --output or --mirror")
+                "--method, --output, --mirror, --y-up or --z-up")
     if args.sweep and (args.out is None or args.turntable or args.video):
         p.error("--sweep writes a figure: add --out FIGURE.png (no --turntable or --video)")
     if args.frames and args.out is None:
@@ -153,7 +161,8 @@ def _main(argv) -> int:
         _explore(p, args, config, outputs)
         return 0
     if args.demo:
-        if any((args.identity, args.seq_dir, outputs.any, args.method, args.output, args.mirror)):
+        if any((args.identity, args.seq_dir, outputs.any, args.method, args.output, args.mirror,
+                args.y_up, args.z_up)):
             p.error("--demo takes no inputs, methods or outputs of its own")
         app.run_demo(config=config, force=args.force, cache_dir=args.cache_dir)
         return 0
@@ -172,6 +181,9 @@ def _main(argv) -> int:
     if args.no_fit:
         methods = [dataclasses.replace(m, fit=False) for m in methods]
     methods += [MethodSpec.parse(m, "folder") for m in args.output]
+    up = decide_files_up(args.identity, args.seq_dir, given_up(args.y_up, args.z_up))
+    if up.note(args.identity):
+        print(f"{PROG}: {up.note(args.identity)}", file=sys.stderr)
     app.open_viewer(
         args.identity,
         args.seq_dir,
@@ -182,6 +194,7 @@ def _main(argv) -> int:
         outputs=outputs,
         cache_dir=args.cache_dir,
         batch_size=args.batch_size,
+        up=up.axis,
     )
     return 0
 

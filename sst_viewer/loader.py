@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from sst_core.errors import InputError
-from sst_core.io import read_mesh, sequence_files
+from sst_core.io import decide_files_up, read_mesh, sequence_files
+from sst_core.upaxis import UpAxis
 from sst_viewer.frames.compute import MethodTrack, mesh_frames, normals_of
 from sst_viewer.frames.lazy import LazyFrames
 
@@ -33,6 +34,9 @@ class Inputs:
         Ground-truth frames ``(T, V, 3)``.
     frame_names : tuple of str
         Input frame file names (an ``--output`` folder uses the same names).
+    up : UpAxis
+        The files' up axis; every array here is converted to Z up already
+        (:func:`in_z_up` converts another folder's frames the same way).
     """
 
     identity: np.ndarray  # (V, 3)
@@ -40,6 +44,7 @@ class Inputs:
     poses: LazyFrames  # (T, V, 3)
     gt: LazyFrames | None  # (T, V, 3)
     frame_names: tuple
+    up: UpAxis = UpAxis("z")
 
     @property
     def n_frames(self) -> int:
@@ -134,8 +139,17 @@ class ViewerData:
         return all(a.is_ready(frame) for a in self.arrays)
 
 
-def load_inputs(identity_path, seq_dir, gt_dir=None) -> Inputs:
+def in_z_up(frames: LazyFrames, up: UpAxis) -> LazyFrames:
+    """``frames`` read in the files' frame, converted to Z up as they are read."""
+    if up.axis == "z":
+        return frames
+    return LazyFrames(frames.n_frames, lambda f: up.to_z_up(frames.take(f)), frames.name)
+
+
+def load_inputs(identity_path, seq_dir, gt_dir=None, up: str | None = None) -> Inputs:
     """Read the identity, list and check the frame files; no frame is read yet.
+
+    Y-up files are converted to Z up here, so the explorer shows them upright.
 
     Parameters
     ----------
@@ -145,6 +159,9 @@ def load_inputs(identity_path, seq_dir, gt_dir=None) -> Inputs:
         Folders of one mesh per frame, in file-name order; ``gt_dir`` must have as many
         frames as ``seq_dir``.  Each frame must have the identity's vertex count and faces
         (checked when it is read, see :func:`sst_viewer.frames.compute.mesh_frames`).
+    up : str, optional
+        ``"y"`` or ``"z"`` (``--y-up``, ``--z-up``); ``None``: decided once from the
+        identity, else from the sequence (:func:`sst_core.io.decide_files_up`).
 
     Returns
     -------
@@ -153,10 +170,11 @@ def load_inputs(identity_path, seq_dir, gt_dir=None) -> Inputs:
     Raises
     ------
     sst_core.errors.InputError
-        A missing or unreadable identity, a missing or empty folder, or ground truth with
-        a different number of frames.
+        A missing or unreadable identity, a missing or empty folder, ground truth with
+        a different number of frames, or an up axis that cannot be told.
     """
-    identity = read_mesh(identity_path)
+    up_axis = decide_files_up(identity_path, seq_dir, given=up)
+    identity = read_mesh(identity_path, up=up_axis.axis)
     n_vertices = identity.vertices.shape[0]
     by = f"the identity {Path(identity_path).name}"
     seq_paths = sequence_files(seq_dir)
@@ -167,11 +185,13 @@ def load_inputs(identity_path, seq_dir, gt_dir=None) -> Inputs:
             raise InputError(
                 gt_dir, f"has {len(gt_paths)} frames; {seq_dir} has {len(seq_paths)}"
             )
-        gt = mesh_frames(gt_paths, identity.faces, n_vertices, by, "ground truth")
+        gt = in_z_up(mesh_frames(gt_paths, identity.faces, n_vertices, by, "ground truth"),
+                     up_axis)  # fmt: skip
     return Inputs(
         identity=identity.vertices.astype(np.float32),
         faces=identity.faces,
-        poses=mesh_frames(seq_paths, identity.faces, n_vertices, by, "input"),
+        poses=in_z_up(mesh_frames(seq_paths, identity.faces, n_vertices, by, "input"), up_axis),
         gt=gt,
         frame_names=tuple(Path(p).name for p in seq_paths),
+        up=up_axis,
     )

@@ -13,7 +13,7 @@ from pathlib import Path
 from sst_core.errors import InputError
 from sst_viewer.frames.cache import FrameCache
 from sst_viewer.frames.compute import MethodTrack, model_frames, output_folder_frames
-from sst_viewer.loader import Inputs
+from sst_viewer.loader import Inputs, in_z_up
 
 DEFAULT_NAME = "sst"
 NAME_PATTERN = r"[A-Za-z0-9_.+-]{1,24}"
@@ -84,9 +84,9 @@ def method_track(
 ) -> MethodTrack:
     """The lazy track of ``spec`` on ``inputs`` (a model is loaded now, run later)."""
     if spec.folder is not None:
-        verts = output_folder_frames(
+        verts = in_z_up(output_folder_frames(
             spec.folder, inputs.frame_names, inputs.faces, inputs.n_vertices, spec.name
-        )
+        ), inputs.up)  # the inputs' up axis, as the inputs'  # fmt: skip
         source = spec.source
     else:
         model = load_model(spec.checkpoint)

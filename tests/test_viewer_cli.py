@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -202,3 +203,61 @@ def test_subprocess_bad_input(tmp_path):
     lines = [ln for ln in run.stderr.splitlines() if ln.startswith("sst-view")]
     assert lines and lines[-1].startswith("sst-view: error: ") and "missing.ply" in lines[-1]
     assert "Traceback" not in run.stderr
+
+
+@pytest.fixture(scope="module")
+def y_up_sample(sample, tmp_path_factory):
+    """The sample written Y up: identity, seq/ and gt/ turned as a Y-up tool writes them."""
+    from types import SimpleNamespace
+
+    from sst_core.io import read_mesh, read_sequence, write_mesh, write_sequence, z_up_to_y_up
+
+    out = tmp_path_factory.mktemp("y_up")
+    ident = read_mesh(sample.identity)
+    folders = {}
+    for name in ("seq", "gt"):
+        seq = read_sequence(getattr(sample, name))
+        names = [p.name for p in seq.paths]
+        write_sequence(out / name, z_up_to_y_up(seq.vertices), seq.faces, names)
+        folders[name] = out / name
+    identity = write_mesh(out / "identity.ply", z_up_to_y_up(ident.vertices), ident.faces)
+    return SimpleNamespace(identity=identity, **folders)
+
+
+def test_y_up_input_is_shown_upright_off_screen(y_up_sample, sample, tiny_checkpoint, tmp_path,
+                                                capsys):
+    from sst_core.io import read_mesh, read_sequence
+    from sst_viewer.app import load_data
+
+    fig = tmp_path / "fig.png"
+    argv = [str(y_up_sample.identity), str(y_up_sample.seq), "--gt", str(y_up_sample.gt),
+            "--checkpoint", str(tiny_checkpoint), "--cache-dir", str(tmp_path / "cache"), *SIZE,
+            "--offscreen", "--out", str(fig), "--frames", "0"]
+    assert main([*argv, "--y-up"]) == 0
+    assert fig.stat().st_size > 0
+    assert "Y up" not in capsys.readouterr().err  # given, not decided: nothing to say
+    assert main([*argv, "--force"]) == 0  # decided from the standing identity, said once
+    notes = [line for line in capsys.readouterr().err.splitlines() if "Y up" in line]
+    assert len(notes) == 1 and notes[0].startswith("sst-view: ") and "--z-up" in notes[0]
+    # what the panels show is the Z-up body, upright; an --output folder is turned too
+    from sst_viewer.methods import MethodSpec
+
+    data = load_data(y_up_sample.identity, y_up_sample.seq, y_up_sample.gt, up="y",
+                     methods=[MethodSpec("copy", folder=y_up_sample.seq)])
+    z_seq = read_sequence(sample.seq).vertices
+    assert data.inputs.up.axis == "y"
+    np.testing.assert_allclose(data.inputs.identity, read_mesh(sample.identity).vertices,
+                               atol=1e-6)
+    np.testing.assert_allclose(data.inputs.poses.take([0, 5]), z_seq[[0, 5]], atol=1e-6)
+    np.testing.assert_allclose(data.inputs.gt.get(2), read_sequence(sample.gt).vertices[2],
+                               atol=1e-6)
+    np.testing.assert_allclose(data.methods[0].verts.get(1), z_seq[1], atol=1e-6)
+
+
+def test_up_options_are_for_files(capsys, base):
+    with pytest.raises(SystemExit) as e:
+        main([*base, "--y-up", "--z-up"])
+    assert e.value.code == 2
+    with pytest.raises(SystemExit) as e:
+        main(["--demo", "--y-up"])
+    assert e.value.code == 2
