@@ -278,11 +278,10 @@ def evaluate(
         to every pose where their base reads fitted poses
         (:attr:`sst_core.residual.BaseResidual.fit_anny`); False: the learnt de-poser.
     external : path-like, optional
-        Run the checks of :mod:`sst_core.external` on this folder (TOSCA, SMPL demo) for
-        every method and the ARAP and copy baselines, into :attr:`Report.external`; an
-        absent folder is recorded as skipped. ``splits`` may also name
-        ``val_foreign_template`` (:func:`sst_core.external.foreign_triplets`), whose
-        summary lands there too.
+        Run the checks of :mod:`sst_core.external` into :attr:`Report.external`: the
+        ``val_foreign_template`` split (:func:`sst_core.external.foreign_triplets`, also
+        reported as a split), and TOSCA and the SMPL demo from this folder, for every
+        method and the ARAP and copy baselines (an absent folder is recorded as skipped).
     up : str, optional
         Up axis of the external files, ``"y"`` or ``"z"``; ``None``: decided per file.
 
@@ -305,15 +304,15 @@ def evaluate(
         from sst_core.arap import ArapMethod
 
         models[ARAP] = [ArapMethod(corpus.faces)]
-    data, faces = {}, {}
-    for split in splits:
-        if split == FOREIGN_SPLIT:
-            data[split], faces[split] = foreign_triplets(corpus)
-        else:
-            data[split], faces[split] = corpus.eval_triplets(split), corpus.faces
+    data = {split: corpus.eval_triplets(split) for split in splits}
+    faces = {split: corpus.faces for split in splits}
+    meshing = None
+    if external is not None:
+        data[FOREIGN_SPLIT], meshing = foreign_triplets(corpus)
+        faces[FOREIGN_SPLIT] = meshing.faces
     methods, ms_per_frame = {}, {}
     runs = sum(len(v) for v in models.values())
-    bar = tqdm(total=runs * len(splits), desc="sst-eval", disable=not progress)
+    bar = tqdm(total=runs * len(data), desc="sst-eval", disable=not progress)
     for name, seeds in models.items():
         per_seed, seconds, frames = [], 0.0, 0
         for model in seeds:
@@ -358,9 +357,7 @@ def evaluate(
     if external is not None:
         networks = {name: seeds[0] for name, seeds in models.items()}
         report.external = run_external(networks, external, up)
-    if FOREIGN_SPLIT in data:
-        report.external = report.external or {}
-        report.external[FOREIGN_SPLIT] = foreign_summary(methods)
+        report.external[FOREIGN_SPLIT] = foreign_summary(methods, meshing)
     return report
 
 

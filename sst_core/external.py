@@ -371,43 +371,43 @@ def foreign_triplets(corpus, meshing=None):
     ----------
     corpus : sst_core.corpus.Corpus
     meshing : sst_core.meshing.Meshing, optional
-        Default :func:`sst_core.meshing.eval_meshing` (reserved: never trained on).
+        Default :func:`sst_core.meshing.eval_meshing` of the corpus's topology (reserved:
+        never trained on).
 
     Returns
     -------
     tuple
-        ``(Triplets on the new meshing, its faces (F', 3))``.
+        ``(Triplets on the new meshing, the meshing)``.
     """
     import dataclasses
 
     from sst_core.meshing import eval_meshing, resample
 
-    meshing = meshing if meshing is not None else eval_meshing()
+    meshing = meshing if meshing is not None else eval_meshing(corpus.config.topology)
     triplets = corpus.eval_triplets(FOREIGN_FROM)
 
     def move(x):
         return torch.from_numpy(resample(x, corpus.faces, meshing.face_index, meshing.weights))
 
     moved = {k: move(getattr(triplets, k)) for k in ("pose", "identity", "gt")}
-    return dataclasses.replace(triplets, **moved), meshing.faces
+    return dataclasses.replace(triplets, **moved), meshing
 
 
-def foreign_summary(methods: dict, meshing_spec=None) -> dict:
+def foreign_summary(methods: dict, meshing) -> dict:
     """``val_foreign_template`` per method with its ratio to ``val_unseen_identity``.
 
     Parameters
     ----------
     methods : dict
         :attr:`sst_core.evaluate.Report.methods`.
-    meshing_spec : sst_core.meshing.MeshingSpec, optional
-        Recorded (default :data:`sst_core.meshing.EVAL_MESHING`).
+    meshing : sst_core.meshing.Meshing
+        The meshing it was measured on, recorded.
     """
     import dataclasses
 
-    from sst_core.meshing import EVAL_MESHING
-
-    spec = meshing_spec or EVAL_MESHING
-    out = {"from_split": FOREIGN_FROM, "meshing": dataclasses.asdict(spec), "methods": {}}
+    spec = {**dataclasses.asdict(meshing.spec), "n_vertices": meshing.n_vertices,
+            "n_faces": len(meshing.faces)}  # fmt: skip
+    out = {"from_split": FOREIGN_FROM, "meshing": spec, "methods": {}}
     for name, by_split in methods.items():
         if FOREIGN_SPLIT not in by_split:
             continue

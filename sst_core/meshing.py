@@ -20,14 +20,17 @@ Vertices never move, so each keeps the barycentric coordinates it got from step 
 anny vertex (one weight 1) or a point on an anny edge (two weights).
 
 **One meshing is reserved for evaluation** (:data:`EVAL_MESHING`, the
-``val_foreign_template`` split of ``sst-eval``): meshings for training must use other
-seeds (:func:`training_meshing` refuses the reserved one), so that split keeps measuring
-a template training never saw.
+``val_foreign_template`` check of ``sst-eval``, :data:`EVAL_SEED` at
+:data:`EVAL_DENSITY`): meshings for training must use other seeds
+(:func:`training_meshing` refuses the reserved one), so that check keeps measuring a
+template training never saw.
 
 Examples
 --------
->>> meshing = eval_meshing()                                     # doctest: +SKIP
->>> verts = resample(anny_vertices, meshing)  # (B, 12272, 3) -> (B, 7500, 3)  # doctest: +SKIP
+>>> m = eval_meshing()                                                 # doctest: +SKIP
+>>> verts = resample(anny_verts, body.faces, m.face_index, m.weights)  # doctest: +SKIP
+>>> anny_verts.shape, verts.shape                                      # doctest: +SKIP
+(torch.Size([8, 12272, 3]), (8, 7363, 3))
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ import math
 
 import numpy as np
 
-from sst_core.body import DEFAULT_TOPOLOGY
+from sst_core.body import DEFAULT_TOPOLOGY, TOPOLOGIES
 
 MAX_VALENCE = 12
 MIN_COS = 0.2  # a collapse may turn a triangle's normal by at most ~78 degrees
@@ -49,14 +52,31 @@ JITTER = 0.5  # edge lengths are multiplied by 1 + JITTER * U(0, 1) for the coll
 
 @dataclasses.dataclass(frozen=True)
 class MeshingSpec:
-    """What a meshing is made from: a seed and a density."""
+    """What a meshing is made from: a seed and a density.
+
+    Attributes
+    ----------
+    seed : int
+        Seeds the split points and the collapse order.
+    density : float
+        Vertices of the new meshing per vertex of ``topology``'s, in (0, 4).
+    topology : str
+        The anny topology whose surface is remeshed.
+    """
 
     seed: int
-    n_vertices: int
+    density: float
     topology: str = DEFAULT_TOPOLOGY
 
+    @property
+    def n_vertices(self) -> int:
+        """Vertices wanted: ``density`` times the topology's."""
+        return max(4, round(self.density * TOPOLOGIES[self.topology]))
 
-EVAL_MESHING = MeshingSpec(seed=30_0001, n_vertices=7_500)  # reserved: never train on it
+
+EVAL_SEED = 30_0001  # reserved for evaluation: training meshings use any other seed
+EVAL_DENSITY = 0.6  # 7,363 vertices on notoes' 12,272
+EVAL_MESHING = MeshingSpec(EVAL_SEED, EVAL_DENSITY)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -296,20 +316,23 @@ def make_meshing(spec: MeshingSpec) -> Meshing:
     return Meshing(spec, faces, face_index, weights)
 
 
-@functools.lru_cache(maxsize=2)
-def eval_meshing() -> Meshing:
-    """The meshing reserved for evaluation (:data:`EVAL_MESHING`), made once per process."""
-    return make_meshing(EVAL_MESHING)
+@functools.lru_cache(maxsize=4)
+def eval_meshing(topology: str = DEFAULT_TOPOLOGY) -> Meshing:
+    """The meshing reserved for evaluation (:data:`EVAL_SEED`, :data:`EVAL_DENSITY`).
+
+    Made once per process (about 15 s for ``notoes``).
+    """
+    return make_meshing(MeshingSpec(EVAL_SEED, EVAL_DENSITY, topology))
 
 
-def training_meshing(seed: int, n_vertices: int, topology: str = DEFAULT_TOPOLOGY) -> Meshing:
+def training_meshing(seed: int, density: float, topology: str = DEFAULT_TOPOLOGY) -> Meshing:
     """A meshing for training; refuses the seed reserved for evaluation.
 
     Raises
     ------
     ValueError
-        ``seed`` is :data:`EVAL_MESHING`'s.
+        ``seed`` is :data:`EVAL_SEED`.
     """
-    if seed == EVAL_MESHING.seed:
+    if seed == EVAL_SEED:
         raise ValueError(f"seed {seed} is reserved for the evaluation meshing; train on others")
-    return make_meshing(MeshingSpec(seed, n_vertices, topology))
+    return make_meshing(MeshingSpec(seed, density, topology))

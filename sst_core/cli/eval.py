@@ -19,8 +19,6 @@ from sst_core.evaluate import check_targets, evaluate, parse_method, write_repor
 from sst_core.external import FOREIGN_FROM, FOREIGN_SPLIT, default_root, missing
 from sst_core.upaxis import given_up
 
-EVAL_SPLITS = (*SPLITS, FOREIGN_SPLIT)
-
 
 def parser() -> argparse.ArgumentParser:
     """The command line."""
@@ -41,14 +39,14 @@ def parser() -> argparse.ArgumentParser:
                    help="add every method of a Table-1 schedule folder (python -m "
                    "sst_core.schedule), seeds averaged, and record its budget")  # fmt: skip
     p.add_argument("--out", required=True, help="folder for report.{md,csv,json,png}")
-    p.add_argument("--splits", nargs="+", default=list(EVAL_SPLITS), choices=list(EVAL_SPLITS),
-                   help=f"default: all ({FOREIGN_SPLIT}: {FOREIGN_FROM} resampled onto the "
-                   "held-out meshing, sst_core.meshing)")  # fmt: skip
+    p.add_argument("--splits", nargs="+", default=list(SPLITS), choices=list(SPLITS))
     p.add_argument("--external", type=Path, default=None, metavar="DIR",
                    help="folder of the external meshes (TOSCA, SMPL demo) checked for every "
                    "method, ARAP and copying the source (default: $SST_EXTERNAL, else "
                    "shared/external beside the repository; skipped with a note if absent)")
-    p.add_argument("--no-external", action="store_true", help="skip the external checks")
+    p.add_argument("--no-external", action="store_true", help="skip the external checks, "
+                   f"and {FOREIGN_SPLIT} ({FOREIGN_FROM} resampled onto the held-out "
+                   "meshing of sst_core.meshing), which runs with them")
     upaxis.add_arguments(p)
     p.add_argument("--batch", type=int, default=4, help="triplets per forward pass")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
@@ -93,7 +91,7 @@ def _main(argv) -> int:
         external = args.external if args.external is not None else default_root()
         reason = missing(external)
         if reason:
-            print(f"sst-eval: {reason}; external checks skipped", file=sys.stderr)
+            print(f"sst-eval: {reason}; TOSCA and SMPL-demo checks skipped", file=sys.stderr)
     report = evaluate(
         args.corpus, checkpoints, copy_floor=args.copy_floor, splits=args.splits,
         batch_size=args.batch, device=args.device, arap=args.arap, budget=budget,
