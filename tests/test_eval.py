@@ -35,9 +35,16 @@ def checkpoints(tiny_corpus, tmp_path_factory):
     return paths
 
 
+@pytest.fixture(autouse=True)
+def _no_external_folder(monkeypatch, tmp_path):
+    """The real ``shared/external`` is slow to check: every test here sees none."""
+    monkeypatch.setenv("SST_EXTERNAL", str(tmp_path / "no_external"))
+
+
 def _args(corpus, checkpoints, out, *extra):
     methods = [a for n, p in checkpoints.items() for a in ("--method", f"{n}={p}")]
-    return ["--corpus", str(corpus), *methods, "--copy-floor", "--out", str(out), *extra]
+    return ["--corpus", str(corpus), *methods, "--copy-floor", "--out", str(out),
+            "--no-external", *extra]  # fmt: skip
 
 
 def _one_error_line(capsys) -> str:
@@ -117,7 +124,7 @@ def test_no_overwrite_without_force(report_dir, tiny_corpus, capsys):
 
 def test_force_overwrites(tiny_corpus, tmp_path):
     args = ["--corpus", str(tiny_corpus), "--copy-floor", "--out", str(tmp_path)]
-    args += ["--splits", "train"]
+    args += ["--splits", "train", "--no-external"]
     assert main(args) == 0
     assert main([*args, "--force"]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
@@ -241,3 +248,40 @@ def test_detail_rmse_is_the_rmse_over_garment_vertices(tiny_corpus):
     assert report.methods["copy_input"]["detail"]["detail_rmse_m"] == pytest.approx(
         float(np.mean(naive))
     )
+
+
+def test_external_checks_and_the_foreign_template(tiny_corpus, tmp_path, capsys):
+    """By default sst-eval adds val_foreign_template; an absent external folder is one line."""
+    from sst_core.external import FOREIGN_FROM, FOREIGN_SPLIT
+    from sst_core.meshing import EVAL_SEED
+
+    out = tmp_path / "out"
+    args = ["--corpus", str(tiny_corpus), "--copy-floor", "--arap", "--out", str(out),
+            "--splits", "val_unseen_identity"]  # fmt: skip
+    assert main(args) == 0
+    notes = [line for line in capsys.readouterr().err.splitlines() if "external" in line]
+    assert len(notes) == 1 and "no external meshes at" in notes[0] and "skipped" in notes[0]
+    report = json.loads((out / "report.json").read_text())
+    ext = report["external"]
+    assert "no_external" in ext["skipped"]
+    foreign = ext[FOREIGN_SPLIT]
+    assert foreign["from_split"] == FOREIGN_FROM and foreign["meshing"]["seed"] == EVAL_SEED
+    for name in ("copy_input", "arap"):
+        by_split = report["methods"][name]
+        assert list(by_split) == ["val_unseen_identity", FOREIGN_SPLIT]
+        m = foreign["methods"][name]
+        assert m["rmse_m"] == by_split[FOREIGN_SPLIT]["rmse_m"] > 0
+        assert m["ratio_to_val_unseen_identity"] == pytest.approx(
+            m["rmse_m"] / by_split["val_unseen_identity"]["rmse_m"]
+        )
+    # the copy floor on the foreign template is that of the resampled triplets
+    from sst_core.external import foreign_triplets
+
+    triplets, meshing = foreign_triplets(Corpus(tiny_corpus))
+    assert triplets.pose.shape[1] == meshing.n_vertices != Corpus(tiny_corpus).n_vertices
+    copy = report["methods"]["copy_input"][FOREIGN_SPLIT]["rmse_m"]
+    assert copy == pytest.approx(float(np.mean(rmse(triplets.pose, triplets.gt))), rel=1e-5)
+    md = (out / "report.md").read_text()
+    assert "## External checks" in md and f"## {FOREIGN_SPLIT}" in md
+    assert main([*args, "--force", "--no-external"]) == 0
+    assert "external" not in json.loads((out / "report.json").read_text())

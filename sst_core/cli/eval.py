@@ -89,15 +89,15 @@ def _main(argv) -> int:
     external = None
     if not args.no_external:
         external = args.external if args.external is not None else default_root()
-        reason = missing(external)
-        if reason:
-            print(f"sst-eval: {reason}; TOSCA and SMPL-demo checks skipped", file=sys.stderr)
     report = evaluate(
         args.corpus, checkpoints, copy_floor=args.copy_floor, splits=args.splits,
         batch_size=args.batch, device=args.device, arap=args.arap, budget=budget,
         mirror=args.mirror, fit=not args.no_fit, external=external,
         up=given_up(args.y_up, args.z_up),
     )  # fmt: skip
+    if external is not None and missing(external):
+        print(f"sst-eval: {missing(external)}; TOSCA and SMPL-demo checks skipped",
+              file=sys.stderr)  # fmt: skip
     for path in write_report(report, args.out, force=args.force):
         print(f"wrote {path}")
     return 0
