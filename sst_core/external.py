@@ -194,7 +194,11 @@ def missing(root) -> str | None:
     return None
 
 
-def _load(path: Path, up: str | None) -> tuple:
+def load_npz(path, up: str | None = None) -> tuple:
+    """One external file, converted to Z up: ``(vertices (N, V, 3), faces, labels, axis)``.
+
+    The up axis is ``up``, else decided once from all the file's meshes.
+    """
     data = np.load(path)
     vertices = data["vertices"].astype(np.float32)  # (N, V, 3)
     label = next(k for k in data.files if k not in ("vertices", "faces"))
@@ -240,7 +244,7 @@ def tosca_self_transfer(methods: dict, root, up: str | None = None, progress=Non
         path = root / f"tosca_{person}.npz"
         if not path.is_file():
             continue
-        vertices, faces, poses, axis = _load(path, up)
+        vertices, faces, poses, axis = load_npz(path, up)
         index = {int(p): i for i, p in enumerate(poses)}
         result["pairs"][person] = [list(p) for p in pairs]
         result["up"][person], result["n_vertices"][person] = axis, int(vertices.shape[1])
@@ -295,7 +299,7 @@ def smpl_demo(methods: dict, root, up: str | None = None, progress=None) -> dict
     path = Path(root) / "smpl_demo.npz"
     if not path.is_file():
         return {}
-    vertices, faces, names, axis = _load(path, up)
+    vertices, faces, names, axis = load_npz(path, up)
     mesh = {person: vertices[names.index(name)] for person, name in SMPL_PEOPLE.items()}
     volumes = enclosed_volume(np.stack(list(mesh.values())), faces)
     result = {

@@ -193,5 +193,5 @@ def test_the_real_files_are_read_with_the_right_up_axis():
     result = external.smpl_demo({"copy_input": CopyInput()}, REAL)
     assert result["up"] == "y"
     assert 35 < result["volumes_l"]["26"] < 45 and 160 < result["volumes_l"]["18"] < 170
-    vertices, _, poses, axis = external._load(REAL / "tosca_michael.npz", None)
+    vertices, _, poses, axis = external.load_npz(REAL / "tosca_michael.npz", None)
     assert axis == "z" and {2, 5, 11, 18} <= set(int(p) for p in poses)
