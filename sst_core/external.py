@@ -430,15 +430,15 @@ def _table(header: list, rows: list) -> list:
 
 def render_markdown(external: dict) -> str:
     """The report's section on the external checks, millimetres, % and degrees."""
-    lines = ["", "## External checks", ""]
+    lines = ["", "## External checks"]
     if external.get("skipped"):
-        lines.append(f"Skipped: {external['skipped']}.")
+        lines += ["", f"TOSCA and SMPL demo skipped: {external['skipped']}."]
     tosca = external.get("tosca", {})
     if tosca.get("methods"):
         people = list(tosca["pairs"])
         pairs = "; ".join(f"{p} {', '.join(f'{a}>{b}' for a, b in v)}"
                           for p, v in tosca["pairs"].items())  # fmt: skip
-        lines += [f"TOSCA self-transfer (identity pose > source pose: {pairs}); the exact "
+        lines += ["", f"TOSCA self-transfer (identity pose > source pose: {pairs}); the exact "
                   "answer is the source. Centred RMSE, mm.", ""]  # fmt: skip
         lines += _table(["method", "mean", "worst (pair)", *people], [
             [name, f"{1000 * m['rmse_centred_m']:.1f}",

@@ -179,7 +179,7 @@ def test_run_external_adds_the_baselines_and_skips_an_absent_folder(folder, tmp_
     assert set(result["tosca"]["methods"]) == {"arap", "copy_input"}
     skipped = external.run_external({}, tmp_path / "none")
     assert "no external meshes at" in skipped["skipped"] and str(tmp_path) in skipped["skipped"]
-    assert "Skipped" in external.render_markdown(skipped)
+    assert "skipped: no external meshes" in external.render_markdown(skipped)
     md = external.render_markdown(result)
     assert "TOSCA self-transfer" in md and "SMPL demo" in md
     assert external.missing(folder) is None
