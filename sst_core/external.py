@@ -195,7 +195,7 @@ def missing(root) -> str | None:
 
 
 def load_npz(path, up: str | None = None) -> tuple:
-    """One external file, converted to Z up: ``(vertices (N, V, 3), faces, labels, axis)``.
+    """One external file, converted to Z up: ``(vertices (N, V, 3), faces, labels, UpAxis)``.
 
     The up axis is ``up``, else decided once from all the file's meshes.
     """
@@ -203,7 +203,7 @@ def load_npz(path, up: str | None = None) -> tuple:
     vertices = data["vertices"].astype(np.float32)  # (N, V, 3)
     label = next(k for k in data.files if k not in ("vertices", "faces"))
     axis = decide_up(vertices[0], vertices[1:], given=up, path=path)
-    return axis.to_z_up(vertices), data["faces"].astype(np.int64), list(data[label]), axis.axis
+    return axis.to_z_up(vertices), data["faces"].astype(np.int64), list(data[label]), axis
 
 
 def _timed(method, identity, frames, faces, clock: dict, name: str) -> np.ndarray:
@@ -247,7 +247,9 @@ def tosca_self_transfer(methods: dict, root, up: str | None = None, progress=Non
         vertices, faces, poses, axis = load_npz(path, up)
         index = {int(p): i for i, p in enumerate(poses)}
         result["pairs"][person] = [list(p) for p in pairs]
-        result["up"][person], result["n_vertices"][person] = axis, int(vertices.shape[1])
+        result["up"][person], result["n_vertices"][person] = axis.axis, int(vertices.shape[1])
+        if axis.note(path.name):
+            result.setdefault("notes", []).append(axis.note(path.name))
         by_identity: dict = {}
         for p, q in pairs:
             by_identity.setdefault(p, []).append(q)
@@ -305,7 +307,8 @@ def smpl_demo(methods: dict, root, up: str | None = None, progress=None) -> dict
     result = {
         "pairs": [list(p) for p in SMPL_PAIRS],
         "people": dict(SMPL_PEOPLE),
-        "up": axis,
+        "up": axis.axis,
+        "notes": [axis.note(path.name)] if axis.note(path.name) else [],
         "volumes_l": {p: round(float(v) * 1000.0, 2) for p, v in zip(mesh, volumes)},
         "methods": {},
     }
@@ -331,6 +334,11 @@ def smpl_demo(methods: dict, root, up: str | None = None, progress=None) -> dict
         }  # fmt: skip
     result["seconds_per_frame"] = {n: s / max(c, 1) for n, (s, c) in clock.items()}
     return result
+
+
+def notes(external: dict) -> list:
+    """The one-line notes on files whose Y up was decided automatically."""
+    return [n for key in ("tosca", "smpl_demo") for n in external.get(key, {}).get("notes", [])]
 
 
 def run_external(methods: dict, root=None, up: str | None = None, progress=None) -> dict:

@@ -161,6 +161,9 @@ def test_smpl_demo_is_read_y_up_and_measured(folder, ellipsoid):
     _, faces = ellipsoid
     result = external.smpl_demo({"copy_input": CopyInput()}, folder)
     assert result["up"] == "y" and result["pairs"] == [list(p) for p in external.SMPL_PAIRS]
+    (note,) = result["notes"]
+    assert note.startswith("smpl_demo.npz: Y up") and external.notes({"smpl_demo": result})
+    assert not external.smpl_demo({"copy_input": CopyInput()}, folder, up="y")["notes"]
     copy = result["methods"]["copy_input"]
     assert copy["normal_angle_deg"] == pytest.approx(0.0, abs=1e-4)
     data = np.load(folder / "smpl_demo.npz")
@@ -194,4 +197,4 @@ def test_the_real_files_are_read_with_the_right_up_axis():
     assert result["up"] == "y"
     assert 35 < result["volumes_l"]["26"] < 45 and 160 < result["volumes_l"]["18"] < 170
     vertices, _, poses, axis = external.load_npz(REAL / "tosca_michael.npz", None)
-    assert axis == "z" and {2, 5, 11, 18} <= set(int(p) for p in poses)
+    assert axis.axis == "z" and {2, 5, 11, 18} <= set(int(p) for p in poses)

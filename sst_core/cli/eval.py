@@ -16,7 +16,7 @@ from sst_core.cli.common import run
 from sst_core.corpus import SPLITS
 from sst_core.errors import InputError
 from sst_core.evaluate import check_targets, evaluate, parse_method, write_report
-from sst_core.external import FOREIGN_FROM, FOREIGN_SPLIT, default_root, missing
+from sst_core.external import FOREIGN_FROM, FOREIGN_SPLIT, default_root, missing, notes
 from sst_core.upaxis import given_up
 
 
@@ -95,6 +95,8 @@ def _main(argv) -> int:
         mirror=args.mirror, fit=not args.no_fit, external=external,
         up=given_up(args.y_up, args.z_up),
     )  # fmt: skip
+    for note in notes(report.external or {}):
+        print(f"sst-eval: {note}", file=sys.stderr)
     if external is not None and missing(external):
         print(f"sst-eval: {missing(external)}; TOSCA and SMPL-demo checks skipped",
               file=sys.stderr)  # fmt: skip
