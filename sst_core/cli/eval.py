@@ -1,18 +1,23 @@
 """``sst-eval --corpus DIR --method NAME=CKPT ... [--copy-floor] --out DIR``: the Table-1 report.
 
 Writes ``report.md``, ``report.csv``, ``report.json`` and ``report.png`` into ``--out``;
-existing ones are replaced only with ``--force``.
+existing ones are replaced only with ``--force``. The external checks
+(:mod:`sst_core.external`) land in ``report.json`` under ``external``.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
+from sst_core import upaxis
 from sst_core.cli.common import run
 from sst_core.corpus import SPLITS
 from sst_core.errors import InputError
 from sst_core.evaluate import check_targets, evaluate, parse_method, write_report
+from sst_core.external import FOREIGN_FROM, FOREIGN_SPLIT, default_root, missing, notes
+from sst_core.upaxis import given_up
 
 
 def parser() -> argparse.ArgumentParser:
@@ -35,6 +40,14 @@ def parser() -> argparse.ArgumentParser:
                    "sst_core.schedule), seeds averaged, and record its budget")  # fmt: skip
     p.add_argument("--out", required=True, help="folder for report.{md,csv,json,png}")
     p.add_argument("--splits", nargs="+", default=list(SPLITS), choices=list(SPLITS))
+    p.add_argument("--external", type=Path, default=None, metavar="DIR",
+                   help="folder of the external meshes (TOSCA, SMPL demo) checked for every "
+                   "method, ARAP and copying the source (default: $SST_EXTERNAL, else "
+                   "shared/external beside the repository; skipped with a note if absent)")
+    p.add_argument("--no-external", action="store_true", help="skip the external checks, "
+                   f"and {FOREIGN_SPLIT} ({FOREIGN_FROM} resampled onto the held-out "
+                   "meshing of sst_core.meshing), which runs with them")
+    upaxis.add_arguments(p)
     p.add_argument("--batch", type=int, default=4, help="triplets per forward pass")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     p.add_argument("--force", action="store_true", help="overwrite an existing report")
@@ -73,11 +86,20 @@ def _main(argv) -> int:
                 raise InputError(None, f"--method {name!r} is also in --schedule")
             checkpoints[name] = paths
     check_targets(args.out, force=args.force)  # fail before the long part
+    external = None
+    if not args.no_external:
+        external = args.external if args.external is not None else default_root()
     report = evaluate(
         args.corpus, checkpoints, copy_floor=args.copy_floor, splits=args.splits,
         batch_size=args.batch, device=args.device, arap=args.arap, budget=budget,
-        mirror=args.mirror, fit=not args.no_fit,
+        mirror=args.mirror, fit=not args.no_fit, external=external,
+        up=given_up(args.y_up, args.z_up),
     )  # fmt: skip
+    for note in notes(report.external or {}):
+        print(f"sst-eval: {note}", file=sys.stderr)
+    if external is not None and missing(external):
+        print(f"sst-eval: {missing(external)}; TOSCA and SMPL-demo checks skipped",
+              file=sys.stderr)  # fmt: skip
     for path in write_report(report, args.out, force=args.force):
         print(f"wrote {path}")
     return 0
