@@ -275,8 +275,9 @@ def evaluate(
         (:mod:`sst_core.symmetry`; twice the time), whatever its checkpoint says.
     fit : bool
         Models that de-pose identities fit anny to posed identities of its topology, and
-        to every pose where their base reads fitted poses
-        (:attr:`sst_core.residual.BaseResidual.fit_anny`); False: the learnt de-poser.
+        to each source body once where their base reads fitted poses (the triplets of one
+        source body are frames of one moving character:
+        :func:`sst_core.transfer.predict`'s ``sequences``); False: the learnt de-poser.
     external : path-like, optional
         Run the checks of :mod:`sst_core.external` into :attr:`Report.external`: the
         ``val_foreign_template`` split (:func:`sst_core.external.foreign_triplets`, also
@@ -294,12 +295,6 @@ def evaluate(
     corpus = Corpus(corpus)
     device = torch.device(device)
     models = load_methods(corpus, checkpoints, copy_floor, device, arap)
-    for seeds in models.values():  # the networks; copying and the ARAP fit have neither
-        for model in seeds:
-            if mirror and isinstance(model, torch.nn.Module):
-                model.mirror_average = True
-            if hasattr(model, "fit_anny"):
-                model.fit_anny = fit
     if arap:
         from sst_core.arap import ArapMethod
 
@@ -320,7 +315,9 @@ def evaluate(
             for split, triplets in data.items():
                 bar.set_postfix_str(f"{name}/{split}")
                 method = for_faces(model, faces[split])
-                pred, spent = predict(method, triplets, batch_size, device, faces[split])
+                # each source body is one moving character, prepared once (predict)
+                pred, spent = predict(method, triplets, batch_size, device, faces[split],
+                                      sequences=True, fit=fit, mirror=True if mirror else None)
                 by_split[split] = split_metrics(pred, triplets.gt)
                 if split == "detail":
                     by_split[split].update(detail_metrics(pred, triplets, corpus))

@@ -38,6 +38,8 @@ def transfer_files(
     progress: bool = True,
     mirror: bool = False,
     fit: bool = True,
+    per_frame: bool = False,
+    via_anny: bool = False,
 ) -> list:
     """Write one transferred mesh per input frame, under the same file name.
 
@@ -69,11 +71,15 @@ def transfer_files(
         two answers (:mod:`sst_core.symmetry`; twice the time), whatever the
         checkpoint says.
     fit : bool
-        De-pose a posed identity by fitting anny, where the model de-poses and the
-        meshes are of anny's 12,272-vertex topology (seconds, once), and each frame where
-        the model's base reads fitted poses (``base_rotations`` ``"fitted"``: each frame
-        starts from the last one's fit); False: the learnt de-poser
-        (:attr:`sst_core.residual.BaseResidual.fit_anny`).
+        De-pose a posed identity, and the moving body once per sequence, by fitting anny
+        where the meshes are of anny's 12,272-vertex topology (seconds, once each); False:
+        the learnt de-poser.
+    per_frame : bool
+        The frames are of different bodies: de-pose each on its own (seconds a frame
+        with ``fit``), not the sequence's one body once.
+    via_anny : bool
+        Meshes of another template go through anny's topology
+        (:func:`sst_core.transfer.transfer_stream`'s ``via_anny``).
 
     Returns
     -------
@@ -81,10 +87,6 @@ def transfer_files(
         The files written.
     """
     model = load_checkpoint(checkpoint) if checkpoint is not None else load_pretrained()
-    if mirror:
-        model.mirror_average = True
-    if hasattr(model, "fit_anny"):
-        model.fit_anny = fit
     if device is not None:
         model = model.to(device)
     up_axis = decide_files_up(identity, seq_dir, given=up)
@@ -99,8 +101,9 @@ def transfer_files(
     with atomic_folder(out_dir, force=force) as staging:
         frames = (v for _, v in iter_sequence(seq_dir, up=up_axis.axis, **expect))
         outputs = transfer_stream(
-            model, ident.vertices, frames, batch_size, device, faces=ident.faces
-        )
+            model, ident.vertices, frames, batch_size, device, faces=ident.faces,
+            per_frame=per_frame, fit=fit, mirror=True if mirror else None, via_anny=via_anny,
+        )  # fmt: skip
         bar = tqdm(total=len(paths), desc="sst-transfer", unit="frame", disable=not progress)
         try:
             for path, vertices in zip(paths, outputs):

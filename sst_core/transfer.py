@@ -296,6 +296,7 @@ def predict(
     neutral: bool = False,
     sequences: bool = False,
     fit: bool | None = None,
+    mirror: bool | None = None,
 ) -> tuple:
     """Run a model on triplets (:class:`sst_core.corpus.Triplets`) in batches.
 
@@ -307,8 +308,8 @@ def predict(
     ``sequences``: the triplets of one source body are frames of that one body moving, as
     a user's folder is: the body is prepared once (:func:`prepare_source`, from its first
     triplet's frame, the lowest motion and frame number) and every one of its frames reads
-    it. False: each frame is de-posed on its own (the per-frame path). ``fit``: as
-    :func:`prepare_source`.
+    it. False: each frame is de-posed on its own (the per-frame path). ``fit``, ``mirror``:
+    as :func:`prepare_identity` (None: the checkpoint's settings).
 
     Returns
     -------
@@ -334,7 +335,7 @@ def predict(
             identity = triplets.identity[chunk].to(device)
             start = time.perf_counter()
             if network:
-                prepared = prepare_identity(model, identity, faces, neutral, fit=fit)
+                prepared = prepare_identity(model, identity, faces, neutral, mirror, fit)
                 if sequences and source is None:
                     source = prepare_source(model, pose[:1], prepared, fit=fit)
                 out = deform_world(model, pose, prepared, source)

@@ -35,6 +35,19 @@ def parser() -> argparse.ArgumentParser:
         "each pose) with the learnt de-poser instead of fitting anny to it (milliseconds "
         "instead of seconds; less accurate)",
     )
+    p.add_argument(
+        "--per-frame",
+        action="store_true",
+        help="the frames are of different bodies: de-pose each frame on its own (seconds a "
+        "frame) instead of the sequence's one moving body once",
+    )
+    p.add_argument(
+        "--via-anny",
+        action="store_true",
+        help="meshes of a template that is not anny's: register anny to it once (minutes, "
+        "cached per template; the identity must stand in an A or T pose), transfer on anny's "
+        "topology and map back",
+    )
     return p
 
 
@@ -48,7 +61,8 @@ def _main(argv) -> int:
     written = transfer_files(
         args.identity, args.seq_dir, args.out, checkpoint=args.checkpoint,
         batch_size=args.batch, device=args.device, force=args.force, up=up.axis,
-        mirror=args.mirror, fit=not args.no_fit,
+        mirror=args.mirror, fit=not args.no_fit, per_frame=args.per_frame,
+        via_anny=args.via_anny,
     )  # fmt: skip
     print(f"wrote {len(written)} frames to {args.out}")
     return 0
