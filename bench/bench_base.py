@@ -1,4 +1,4 @@
-"""The residual model's base (:class:`sst_core.arap.RotationTransfer`) against ARAP's step.
+"""The residual model's base (:class:`~sst_core.rotation_transfer.RotationTransfer`) vs ARAP.
 
 Both are the same deformation transfer (the identity's edges turned by the pose's 1-ring
 rotations, integrated, lowest vertex on the pose's floor); ``RotationTransfer`` weights
@@ -35,11 +35,12 @@ import torch
 from bench_arap import errors
 from harness import machine
 
-from sst_core.arap import ArapFit, RotationTransfer
+from sst_core.arap import ArapFit
 from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.frames import identity_frame
 from sst_core.metrics import rmse
+from sst_core.rotation_transfer import RotationTransfer
 from sst_core.topology import anny_reference, faces_digest
 
 SPLITS = ("val_unseen_identity", "val_unseen_motion", "val_random_pose",

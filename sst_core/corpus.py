@@ -50,7 +50,6 @@ SPLITS = (
 )
 REST_ARRAYS = ("rest_vertices", "bone_poses", "floor_shift", "stride", "neutral")
 INDEX_ARRAYS = ("source", "target", "motion", "frame", "identity_motion", "identity_frame")
-IDENTITY_POSE_SEED = 20261215  # seeds the fixed identity poses (Corpus.identity_pose_set)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -320,7 +319,6 @@ class Corpus:
             rest["rest_vertices"], rest["bone_poses"], rest["floor_shift"], rest["stride"]
         )
         self._motion_cache = {}
-        self._identity_pose_sets = {}  # (split, count) -> identity_pose_set's answer
 
     @property
     def n_vertices(self) -> int:
@@ -372,26 +370,6 @@ class Corpus:
         split_of = np.array(self.identity_split)
         return ids[split_of == source], ids[split_of == target], self._motions_of(motion_splits)
 
-    def identity_pose_set(self, split: str, count: int) -> tuple:
-        """The fixed identity poses of :meth:`sample`'s ``identity_poses``.
-
-        ``count`` (motion, frame) pairs drawn uniformly from the frames of the split's
-        keyframed motions, with a generator seeded by the count alone, so every run and
-        every resume of a run draws from the same set.
-
-        Returns
-        -------
-        tuple
-            ``(motion indices (count,), frame indices (count,))``.
-        """
-        if (split, count) not in self._identity_pose_sets:  # drawn once, read every step
-            motions = self._motions_of(split_definition(split)[2])
-            keyframed = [m for m in motions if not self.motions[m]["split"].startswith("random")]
-            rng = np.random.default_rng([IDENTITY_POSE_SEED, count])
-            chosen = rng.choice(np.asarray(keyframed or motions), count)
-            self._identity_pose_sets[split, count] = (chosen, self._frames(chosen, rng))
-        return self._identity_pose_sets[split, count]
-
     def _frames(self, motions: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return np.array([rng.integers(self.motions[m]["frames"]) for m in motions])
 
@@ -402,8 +380,6 @@ class Corpus:
         rng: np.random.Generator,
         identity_posed: float = 0.0,
         random_share: float | None = None,
-        identity_poses: int = 0,
-        pairs_per_pose: int = 1,
     ) -> Triplets:
         """Draw a batch of triplets, posed on demand.
 
@@ -422,23 +398,9 @@ class Corpus:
         random_share : float, optional
             Probability, per triplet, of a random clip rather than a keyframed one; by
             default every motion of the split is equally likely.
-        identity_poses : int
-            Where the identity is shown posed, draw its pose from a fixed set of this many
-            (motion, frame) pairs of the split's keyframed motions instead of from any
-            frame (0, the default: any frame). The set is the same for every identity and
-            every call (:meth:`identity_pose_set`), so a posed identity recurs and what is
-            computed from it once can be kept (``TrainConfig.identity_poses``).
-        pairs_per_pose : int
-            Each pose (source, motion, frame) drawn is given to this many consecutive
-            triplets, each with a target of its own; ``batch`` must be a multiple of it.
-            What is computed from a pose is then shared by its pairs
-            (``TrainConfig.pairs_per_pose``). 1 (the default) draws as before.
         """
-        if pairs_per_pose < 1 or batch % pairs_per_pose:
-            raise ValueError(f"batch {batch} is not a multiple of pairs_per_pose {pairs_per_pose}")
-        poses = batch // pairs_per_pose
         sources, targets, motions = self.members(split)
-        source = np.repeat(rng.choice(sources, poses), pairs_per_pose)
+        source = rng.choice(sources, batch)
         target = rng.choice(targets, batch)
         if split == "train":  # a source and target that differ teach the transfer
             same = source == target
@@ -446,17 +408,16 @@ class Corpus:
                 target[same] = rng.choice(targets, int(same.sum()))
                 same = source == target
         if random_share is None:
-            motion = rng.choice(motions, poses)
+            motion = rng.choice(motions, batch)
         else:
             is_random = np.array([self.motions[m]["split"].startswith("random") for m in motions])
-            from_random = rng.random(poses) < random_share
+            from_random = rng.random(batch) < random_share
             motion = np.where(
                 from_random,
-                rng.choice(motions[is_random], poses),
-                rng.choice(motions[~is_random], poses),
+                rng.choice(motions[is_random], batch),
+                rng.choice(motions[~is_random], batch),
             )
         frame = self._frames(motion, rng)
-        motion, frame = np.repeat(motion, pairs_per_pose), np.repeat(frame, pairs_per_pose)
         posed = self.pose_frames(
             np.concatenate([source, target]), np.tile(motion, 2), np.tile(frame, 2)
         )
@@ -468,14 +429,8 @@ class Corpus:
         pose_motions = own if identity_splits is None else self._motions_of(identity_splits)
         chance = identity_posed if identity_splits is None else 1.0
         shown = rng.random(batch) < chance
-        if identity_poses and identity_splits is None:
-            set_motions, set_frames = self.identity_pose_set(split, identity_poses)
-            pick = rng.integers(identity_poses, size=batch)
-            identity_motion = np.where(shown, set_motions[pick], -1)
-            identity_frame = np.where(shown, set_frames[pick], -1)
-        else:
-            identity_motion = np.where(shown, rng.choice(pose_motions, batch), -1)
-            identity_frame = np.where(shown, self._frames(np.maximum(identity_motion, 0), rng), -1)
+        identity_motion = np.where(shown, rng.choice(pose_motions, batch), -1)
+        identity_frame = np.where(shown, self._frames(np.maximum(identity_motion, 0), rng), -1)
         identity = self.neutral(target)
         if shown.any():
             identity[shown] = self.pose_frames(

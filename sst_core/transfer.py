@@ -8,8 +8,8 @@ Any topology works, as long as the identity and the frames are *in correspondenc
 same number of vertices, vertex ``i`` at the same place on the body in every mesh, and
 the same faces. The shipped model was trained on anny's ``notoes`` topology (12,272
 vertices); its layers work per vertex or over per-mesh means, and its geometric base
-(:class:`sst_core.arap.RotationTransfer`) is factorised per topology, so it also runs on
-anny's coarser topologies.
+(:class:`~sst_core.rotation_transfer.RotationTransfer`) is factorised per topology, so
+it also runs on anny's coarser topologies.
 
 The identity's AdaIN modulations are computed once per sequence; frames stream through
 the network in batches, so memory is bounded by the batch, not the sequence length.

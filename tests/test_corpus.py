@@ -93,35 +93,6 @@ def test_training_triplets(tiny_corpus):
     assert torch.equal(plain.identity, corpus.neutral(plain.target))
 
 
-def test_identity_poses_come_from_one_fixed_set(tiny_corpus):
-    corpus = Corpus(tiny_corpus)
-    motions, frames = corpus.identity_pose_set("train", 3)
-    again = Corpus(tiny_corpus).identity_pose_set("train", 3)  # the same in every run
-    assert np.array_equal(motions, again[0]) and np.array_equal(frames, again[1])
-    split_of = [m["split"] for m in corpus.motions]
-    assert all(split_of[m] == "train" for m in motions)  # keyframed, never a random clip
-    assert all(0 <= f < corpus.motions[m]["frames"] for m, f in zip(motions, frames))
-    allowed = set(zip(motions.tolist(), frames.tolist()))
-    drawn = set()
-    for seed in range(4):
-        t = corpus.sample("train", 6, np.random.default_rng(seed), 1.0, 0.5, identity_poses=3)
-        pairs = set(zip(t.identity_motion.tolist(), t.identity_frame.tolist()))
-        assert pairs <= allowed
-        drawn |= pairs
-        posed = corpus.pose_frames(t.target, t.identity_motion, t.identity_frame)
-        torch.testing.assert_close(t.identity, posed)
-    assert len(drawn) > 1
-    # 0 is the any-frame draw, as before
-    plain = corpus.sample("train", 6, np.random.default_rng(5), 1.0, 0.5)
-    same = corpus.sample("train", 6, np.random.default_rng(5), 1.0, 0.5, identity_poses=0)
-    assert torch.equal(plain.identity, same.identity)
-    assert not set(zip(plain.identity_motion.tolist(), plain.identity_frame.tolist())) <= allowed
-    # a split that defines its identities' poses (held-out motions) keeps them
-    held = corpus.sample("val_posed_identity", 4, np.random.default_rng(6))
-    kept = corpus.sample("val_posed_identity", 4, np.random.default_rng(6), identity_poses=3)
-    assert torch.equal(held.identity, kept.identity)
-
-
 def test_random_share_picks_the_motion_kind(tiny_corpus):
     corpus = Corpus(tiny_corpus)
     split_of = [m["split"] for m in corpus.motions]

@@ -1,4 +1,4 @@
-"""The residual model (sst_core.residual) and its base (sst_core.arap.RotationTransfer)."""
+"""The residual model (sst_core.residual) and its base (sst_core.rotation_transfer)."""
 
 import dataclasses
 import json
@@ -10,18 +10,20 @@ import torch
 from torch import nn
 
 from sst_core import arap, residual
-from sst_core.arap import BODY_AREA_M2, PULL_LENGTH, ArapFit, RotationTransfer
+from sst_core.arap import PULL_LENGTH, ArapFit
 from sst_core.batch_source import posing_bodies
 from sst_core.batches import make_batch
 from sst_core.checkpoint import export_checkpoint, load_checkpoint, read_checkpoint
 from sst_core.cli import train as train_cli
 from sst_core.corpus import Corpus
+from sst_core.depose import SIGNATURE_VERTICES
 from sst_core.errors import InputError
 from sst_core.frames import identity_frame, rotation_z
 from sst_core.geometry import mesh_edges
 from sst_core.metrics import rmse, rmse_centred
 from sst_core.model import PRESETS, ModelConfig
-from sst_core.residual import SIGNATURE_VERTICES, BaseResidual
+from sst_core.residual import BaseResidual
+from sst_core.rotation_transfer import BODY_AREA_M2, RotationTransfer
 from sst_core.train import TrainConfig, Trainer, warm_start
 from sst_core.transfer import deposer_run as learnt_of
 from sst_core.transfer import run_model
@@ -538,36 +540,6 @@ def test_base_reading_learnt_rotations_reads_the_pose_deposed_by_the_deposer(tin
         out = run_model(learnt, t.pose, t.identity, corpus.faces)
         plain = run_model(_model(base_rotations="pose"), t.pose, t.identity, corpus.faces)
     assert float((out - plain).norm(dim=-1).mean()) > 1e-3
-
-
-def test_pairs_sharing_a_pose_have_it_deposed_once(tiny_corpus):
-    corpus = Corpus(tiny_corpus)
-    t = corpus.sample("train", 4, np.random.default_rng(3), 0.5, 0.5, pairs_per_pose=2)
-    np.testing.assert_array_equal(t.source[::2], t.source[1::2])  # two pairs per pose
-    np.testing.assert_array_equal(t.motion[::2], t.motion[1::2])
-    np.testing.assert_array_equal(t.frame[::2], t.frame[1::2])
-    assert (t.source != t.target).all()
-    with pytest.raises(ValueError, match="not a multiple"):
-        corpus.sample("train", 3, np.random.default_rng(3), pairs_per_pose=2)
-    # in training, each pair reads the pose in its own identity's frame: the pose is
-    # de-posed once for both, the same as alone
-    learnt = _model(base_rotations="learnt").train()
-    learnt.attach_deposer(_deposer())
-    pose = t.pose.double().numpy()[[0, 1, 2]]  # rows 0 and 1: one pose
-    turn = rotation_z(torch.tensor([1.1])).double().numpy()[0]
-    pose[1] = pose[1] @ turn.T + np.array([0.3, -0.2, 0.1])
-    seen, depose = [], learnt.depose
-
-    def counted(mesh, faces, **options):
-        seen.append(len(mesh))
-        return depose(mesh, faces, **options)
-
-    learnt.depose = counted
-    got = learnt.deposed_pose(pose, corpus.faces, learnt_of(learnt))
-    assert seen == [2]  # two distinct poses among three rows
-    np.testing.assert_allclose(got[1], got[0], atol=1e-6)
-    alone = learnt.deposed_pose(pose[2:], corpus.faces, learnt_of(learnt))
-    np.testing.assert_allclose(got[2], alone[0], atol=1e-5)
 
 
 def test_deposed_poses_are_kept_for_the_same_pose_moved_or_turned(tiny_corpus):

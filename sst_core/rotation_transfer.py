@@ -1,0 +1,109 @@
+"""Rotation transfer: the one-step, uniformly weighted deformation transfer of the base.
+
+The first global step of :class:`sst_core.arap.ArapFit` with every edge weighted 1, so
+that its system matrix depends on the faces only and is factorised once per topology:
+the geometric base the shipped network corrects (:mod:`sst_core.residual`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from sst_core.arap import PULL_LENGTH, best_rotations
+from sst_core.geometry import mesh_edges
+
+BODY_AREA_M2 = 1.8  # a body's surface, for the anchor of RotationTransfer
+
+
+class RotationTransfer:
+    r"""One-step deformation transfer with uniform weights: one factorisation per topology.
+
+    The first global step of :class:`ArapFit` (rotations read from the posed source's
+    1-rings, the identity's edges turned by them and integrated), with every edge weighted
+    1 instead of by its cotangent. The system matrix ``D^T D + lambda I`` then depends on
+    the faces only, so it is factorised once per topology and every (identity, pose) pair
+    costs one local step and one back-substitution; :class:`ArapFit` factorises per
+    identity. This is the base the residual network (:mod:`sst_core.residual`) corrects,
+    and training draws a new identity mesh for almost every pair.
+
+    On the first 16 triplets of each validation split (``bench/bench_base.py``,
+    ``bench/results/bench_base.txt``) the centred RMSE with uniform weights is within
+    1.3 mm of the cotangent one on the four body splits (better on two of them) and
+    7.6 mm worse on the detail identities, whose garments make the triangles uneven; a
+    pair with an unseen identity costs 6 to 16 times less.
+
+    ``lambda = 2 * BODY_AREA_M2 / V / PULL_LENGTH**2``, the pull of :class:`ArapFit` for a
+    body's area: it only anchors the centroid, which equals the source's. The result is
+    then moved along Z so that its lowest vertex is as high as the source's (the floor
+    placement of :class:`ArapFit`).
+
+    Parameters
+    ----------
+    faces : array-like
+        ``(F, 3)`` triangles shared by every mesh.
+    n_vertices : int
+        Vertices per mesh.
+    """
+
+    def __init__(self, faces, n_vertices: int):
+        edges = mesh_edges(np.asarray(faces, dtype=np.int64)).numpy()  # (E, 2)
+        self.src = np.concatenate([edges[:, 0], edges[:, 1]])  # (H,) half-edge tails
+        self.dst = np.concatenate([edges[:, 1], edges[:, 0]])  # (H,) heads
+        h, n = len(self.src), n_vertices
+        rows = np.arange(h)
+        signs = np.r_[np.ones(h), -np.ones(h)]
+        d = sp.csr_matrix((signs, (np.r_[rows, rows], np.r_[self.src, self.dst])), shape=(h, n))
+        self.d_t = d.T.tocsr()  # (V, H)
+        self.gather = sp.csr_matrix((np.ones(h), (self.src, rows)), shape=(n, h))  # (V, H)
+        self.lam = 2.0 * BODY_AREA_M2 / n / PULL_LENGTH**2
+        system = (d.T @ d + self.lam * sp.identity(n)).tocsc()
+        self.solve = spla.splu(system, permc_spec="MMD_AT_PLUS_A").solve
+        self.n_vertices = n
+        degree = np.bincount(self.src, minlength=n).astype(np.float64)
+        adjacency = sp.csr_matrix((np.ones(h), (self.src, self.dst)), shape=(n, n))
+        # each vertex's 1-ring mean, for smoothing fields over the mesh (V, V)
+        self.neighbour_mean = (sp.diags(1.0 / np.maximum(degree, 1.0)) @ adjacency).tocsr()
+        self.neighbour_mean32 = self.neighbour_mean.astype(np.float32)  # for float32 fields
+
+    def __call__(
+        self,
+        identity: np.ndarray,
+        pose: np.ndarray,
+        rotations: bool = False,
+        iterations: int = 1,
+        rest: np.ndarray | None = None,
+    ):
+        """The identity ``(B or 1, V, 3)`` turned into each pose ``(B, V, 3)``.
+
+        Returns ``(B, V, 3)``, or with ``rotations`` also the per-vertex rotations
+        ``(B, V, 3, 3)`` from the identity's 1-rings to the pose's. ``iterations`` above
+        1 refits the rotations to the result and solves again (ARAP's local-global
+        steps with this matrix; ``bench/bench_base.py`` measures them). ``rest``
+        (``(B or 1, V, 3)``) reads the first rotations from its 1-rings instead of the
+        identity's: the posed body's own rest shape gives the pose's rotations free of
+        the two bodies' difference in shape (``bench/bench_base.py`` measures that too).
+        """
+        if iterations < 1:
+            raise ValueError(f"iterations must be at least 1, got {iterations}")
+        p = np.asarray(identity, dtype=np.float64)
+        s = np.asarray(pose, dtype=np.float64)
+        b, n, h = s.shape[0], self.n_vertices, len(self.src)
+        e = np.broadcast_to(p[:, self.src] - p[:, self.dst], (b, h, 3))  # identity edges
+        read = e  # the edges the first rotations are read from
+        if rest is not None:
+            q = np.asarray(rest, dtype=np.float64)
+            read = np.broadcast_to(q[:, self.src] - q[:, self.dst], (b, h, 3))
+        x = s
+        for step in range(iterations):
+            d = x[:, self.src] - x[:, self.dst]  # (B, H, 3) edges of the pose, then the fit
+            f = read if step == 0 else e  # (B, H, 3)
+            outer = (f[..., :, None] * d[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
+            cov = (self.gather @ outer).reshape(n, b, 3, 3).transpose(1, 0, 2, 3)  # (B, V, 3, 3)
+            rot = best_rotations(cov)  # (B, V, 3, 3)
+            r = np.einsum("bhij,bhj->hbi", rot[:, self.src], e).reshape(h, 3 * b)  # R_src e
+            rhs = self.d_t @ r + self.lam * s.transpose(1, 0, 2).reshape(n, 3 * b)
+            x = self.solve(rhs).reshape(n, b, 3).transpose(1, 0, 2)  # (B, V, 3)
+        x[..., 2] += (s[..., 2].min(axis=1) - x[..., 2].min(axis=1))[:, None]
+        return (x, rot) if rotations else x
