@@ -30,7 +30,8 @@ from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.frames import rotation_z
 from sst_core.metrics import rmse
-from sst_core.transfer import load_pretrained, predict
+from sst_core.predict import predict
+from sst_core.transfer import load_pretrained
 
 SPLIT = "val_unseen_identity"
 

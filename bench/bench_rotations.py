@@ -23,7 +23,7 @@ from harness import interleaved_times, machine
 import sst_core.arap as arap
 from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import Corpus
-from sst_core.transfer import predict
+from sst_core.predict import predict
 
 
 def captured_covariances(corpus: Corpus, model, split: str, count: int) -> list:

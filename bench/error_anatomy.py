@@ -30,7 +30,7 @@ from sst_core.body import get_body
 from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import SPLITS, Corpus
 from sst_core.metrics import masked_rmse, rmse, rmse_centred
-from sst_core.transfer import predict
+from sst_core.predict import predict
 
 # bone-name prefixes of each part (anny's rig)
 PARTS = {

@@ -60,7 +60,7 @@ from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.frames import identity_frame
 from sst_core.metrics import rmse, rmse_canonical, rmse_centred
-from sst_core.transfer import predict
+from sst_core.predict import predict
 
 ROOT_CHILDREN = ("pelvis.L", "pelvis.R", "spine05")  # bones whose heads are the root's
 SKIN_MIN = 0.3  # a vertex's summed weight on them to be read as the pelvis

@@ -43,7 +43,7 @@ from sst_core.external import (
 from sst_core.external import render_markdown as render_external
 from sst_core.metrics import hausdorff_batch, masked_rmse, pmd, rmse, rmse_centred
 from sst_core.model import count_parameters
-from sst_core.transfer import predict
+from sst_core.predict import predict
 
 COPY_FLOOR = "copy_input"
 ARAP = "arap"
@@ -277,7 +277,7 @@ def evaluate(
         Models that de-pose identities fit anny to posed identities of its topology, and
         to each source body once where their base reads fitted poses (the triplets of one
         source body are frames of one moving character:
-        :func:`sst_core.transfer.predict`'s ``sequences``); False: the learnt de-poser.
+        :func:`sst_core.predict.predict`'s ``sequences``); False: the learnt de-poser.
     external : path-like, optional
         Run the checks of :mod:`sst_core.external` into :attr:`Report.external`: the
         ``val_foreign_template`` split (:func:`sst_core.external.foreign_triplets`, also
@@ -315,7 +315,6 @@ def evaluate(
             for split, triplets in data.items():
                 bar.set_postfix_str(f"{name}/{split}")
                 method = for_faces(model, faces[split])
-                # each source body is one moving character, prepared once (predict)
                 pred, spent = predict(method, triplets, batch_size, device, faces[split],
                                       sequences=True, fit=fit, mirror=True if mirror else None)
                 by_split[split] = split_metrics(pred, triplets.gt)

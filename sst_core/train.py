@@ -27,8 +27,9 @@ from sst_core.losses import discriminator_loss, generator_losses, npt_losses
 from sst_core.metrics import hausdorff_batch, rmse, rmse_canonical
 from sst_core.model import PRESETS, Discriminator
 from sst_core.plots import plot_curves
+from sst_core.predict import predict
 from sst_core.train_config import TrainConfig, learning_rate
-from sst_core.transfer import deposer_run, predict
+from sst_core.transfer import deposer_run
 from sst_core.warm_start import warm_start
 
 

@@ -118,10 +118,10 @@ def test_the_tools_fit_by_default_and_not_with_no_fit(tiny_corpus, tmp_path, mon
     asked = []
     depose = BaseResidual.depose
 
-    def recording(self, identity, faces, ramp=True, fit=False):
+    def recording(self, identity, faces, ramp=True, fit=False, learnt=None):
         if ramp:  # an identity, not a pose of the base
             asked.append(fit)
-        return depose(self, identity, faces, ramp=ramp, fit=fit)
+        return depose(self, identity, faces, ramp=ramp, fit=fit, learnt=learnt)
 
     monkeypatch.setattr(BaseResidual, "depose", recording)
     t = corpus.eval_triplets("val_posed_identity", 1)

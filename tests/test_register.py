@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from sst_core import register as reg
+from sst_core import register_fit
 from sst_core.errors import InputError
 from sst_core.surface import closest_on_triangles, interpolate, local_frames, project_to_surface
 
@@ -334,7 +335,7 @@ def test_heading_follows_the_feet():
     body = get_body("notoes_collapse10pc").neutral_vertices([Identity("a", {})])[0].numpy()
 
     def turn(vertices):
-        (angle,) = reg.heading_candidates(vertices.astype(float))
+        (angle,) = register_fit.heading_candidates(vertices.astype(float))
         return (np.degrees(angle) + 180) % 360 - 180  # in [-180, 180)
 
     assert turn(body) == pytest.approx(0, abs=3)

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sst_core.motions.keyframes import WALK_ARMS, WALK_LEGS, _cycle, _gait
+from sst_core.motions.poses import WALK_ARMS, WALK_LEGS, _cycle, _gait
 from sst_core.motions.rig import pose_rotvecs
 from sst_core.motions.spline import interpolate
 
