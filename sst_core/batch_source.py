@@ -72,10 +72,10 @@ class BatchSource:
         self.pools_pose = generator.pools_pose
         reads_base = getattr(generator, "reads_base", False)
         # as inference de-poses: with the de-poser network attached to the generator then
-        self.base = functools.partial(_given_deposer, generator.with_base, generator)
-        self.depose = functools.partial(_given_deposer, generator.depose, generator)
-        if not reads_base:
-            self.base = self.depose = None
+        self.base = self.depose = None
+        if reads_base:
+            self.base = functools.partial(_given_deposer, generator.with_base, generator)
+            self.depose = functools.partial(_given_deposer, generator.depose, generator)
         # a "fitted" base reads the poses' true neutral meshes (anny's fit stands in for
         # them at inference)
         self.true_rests = reads_base and generator.config.base_rotations == "fitted"
