@@ -264,12 +264,22 @@ def main() -> None:
         from sst_viewer.contact_sheet import render_contact_sheet
 
         render_contact_sheet(args.out / "motions_contact_sheet.png")
+    external_figure(args.checkpoint, args.out)
     write_provenance(args.checkpoint, args.out / "MODEL.txt")
     for name in ("motions_contact_sheet", "random_motions_contact_sheet", "explore_sweep"):
         if (args.out / f"{name}.png").exists():
             palette_png(args.out / f"{name}.png")
     for p in sorted(args.out.glob("*.png")) + sorted(args.out.glob("*.gif")):
         print(p)
+
+
+def external_figure(checkpoint, out: Path) -> None:
+    """The SMPL demo figure (``bench/external_figure.py``), where the external meshes are."""
+    script = Path(__file__).resolve().parent.parent / "bench" / "external_figure.py"
+    command = [sys.executable, str(script), str(out / "external_smpl.png")]
+    command += ["--checkpoint", str(checkpoint)] if checkpoint else []
+    if subprocess.run(command, check=False).returncode != 0:
+        print("skipping external_smpl.png: bench/external_figure.py failed", file=sys.stderr)
 
 
 def palette_png(path: Path) -> None:
