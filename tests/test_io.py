@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from sst_core import io
+from sst_core import io, upaxis
 from sst_core.cli.common import run
 from sst_core.errors import InputError
 from sst_core.io import (
@@ -198,7 +198,8 @@ def lying(vertices):
 def test_crouching_and_lying_z_up_frames_are_accepted(tmp_path, body):
     """The standing identity decides once; a crouching or lying frame is never refused."""
     vertices, faces = body
-    assert io.upright_votes(crouched(vertices)) == 0 and io.upright_votes(lying(vertices)) == -1
+    assert upaxis.upright_votes(crouched(vertices)) == 0
+    assert upaxis.upright_votes(lying(vertices)) == -1
     identity = write_mesh(tmp_path / "identity.ply", vertices, faces)
     frames = np.stack([vertices, crouched(vertices), lying(vertices)])  # (3, V, 3)
     seq = write_sequence(tmp_path / "seq", frames, faces, ["a.ply", "b.ply", "c.ply"])[0].parent
@@ -213,7 +214,7 @@ def test_crouching_and_lying_z_up_frames_are_accepted(tmp_path, body):
 @pytest.mark.parametrize("axis", ["z", "y"])
 def test_the_set_decides_when_the_identity_cannot_tell(tmp_path, body, axis):
     vertices, faces = body
-    to_file = io.UpAxis(axis).from_z_up
+    to_file = upaxis.UpAxis(axis).from_z_up
     identity = write_mesh(tmp_path / "identity.ply", to_file(crouched(vertices)), faces)
     frames = to_file(np.stack([vertices, vertices + 0.1, crouched(vertices)]))
     seq = write_sequence(tmp_path / "seq", frames, faces, ["a.ply", "b.ply", "c.ply"])[0].parent
@@ -251,17 +252,17 @@ def naive_votes(meshes) -> list:
 def test_upright_votes_match_a_naive_loop():
     rng = np.random.default_rng(0)
     meshes = rng.normal(size=(64, 20, 3)) * rng.uniform(0.1, 2.0, size=(64, 1, 3))
-    assert io.upright_votes(meshes).tolist() == naive_votes(meshes.tolist())
-    assert io.upright_votes(meshes[0]).shape == ()
+    assert upaxis.upright_votes(meshes).tolist() == naive_votes(meshes.tolist())
+    assert upaxis.upright_votes(meshes[0]).shape == ()
 
 
 def test_rotations_invert_each_other():
     x = np.random.default_rng(1).normal(size=(4, 5, 3))
     np.testing.assert_allclose(io.z_up_to_y_up(io.y_up_to_z_up(x)), x)
-    up = io.UpAxis("y")
+    up = upaxis.UpAxis("y")
     np.testing.assert_allclose(up.from_z_up(up.to_z_up(x)), x)
     with pytest.raises(ValueError):
-        io.UpAxis("x")
+        upaxis.UpAxis("x")
     assert [given_up(), given_up(y_up=True), given_up(z_up=True)] == [None, "y", "z"]
     with pytest.raises(InputError):
         given_up(True, True)
