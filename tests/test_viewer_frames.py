@@ -138,7 +138,10 @@ def test_offscreen_figure_transfers_only_the_frames_it_draws(tiny_example, tiny_
                          cache_dir=cache)
     outputs = app.Outputs(figure=tmp_path / "f.png", frames="2")
     data.ensure(outputs.needed_frames(data.n_frames))
-    assert data.methods[0].verts.n_ready == 1 and data.inputs.poses.n_ready == 1
+    # the model computed frame 2 alone; frame 0 was read too: the moving body is prepared
+    # from it (sst_core.transfer.prepare_source)
+    assert data.methods[0].verts.n_ready == 1 and data.inputs.poses.n_ready == 2
+    assert data.inputs.poses.is_ready(0) and data.inputs.poses.is_ready(2)
     assert len(_frames_computed(cache)) == 1
     # the cache entry is reused by a second session
     again = app.load_data(tiny_example.identity, tiny_example.seq, tiny_example.gt,
