@@ -88,13 +88,10 @@ class Deposing:
         poses of its own), but a pose given to several pairs of a batch
         is de-posed once for all of them.
         """
-        faces_np = faces.detach().cpu().numpy() if torch.is_tensor(faces) else np.asarray(faces)
-        reference = self.reference_for(faces_np, pose.shape[1])
-        if reference is None:
+        found = self._canonical_reference(faces, pose.shape[1])
+        if found is None:
             return None
-        ref = torch.as_tensor(np.asarray(reference, dtype=np.float64))[None]  # (1, V, 3)
-        ref = identity_frame(ref).to_canonical(ref).numpy()
-        transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
+        faces_np, ref, transfer = found
         signatures = [_pose_signature(p) for p in pose]
         if self.training:  # each batch draws poses of its own: nothing to keep
             first = []  # the first row with each row's pose
@@ -117,6 +114,19 @@ class Deposing:
                 out.append(self._deposed[key][1])
             self._evict()
         return np.stack(out)  # (B, V, 3)
+
+    def _canonical_reference(self, faces, n_vertices: int) -> tuple | None:
+        """``(faces (F, 3), reference (1, V, 3) in its canonical frame, RotationTransfer)``.
+
+        None for a topology with no known reference body (:meth:`reference_for`).
+        """
+        faces_np = faces.detach().cpu().numpy() if torch.is_tensor(faces) else np.asarray(faces)
+        reference = self.reference_for(faces_np, n_vertices)
+        if reference is None:
+            return None
+        ref = torch.as_tensor(np.asarray(reference, dtype=np.float64))[None]  # (1, V, 3)
+        ref = identity_frame(ref).to_canonical(ref).numpy()
+        return faces_np, ref, self.transfer_for(torch.as_tensor(faces_np), n_vertices)
 
     def _keep(self, signature: np.ndarray, mesh: np.ndarray, key: int | None = None) -> int:
         """Keep ``mesh`` as the de-posed pose of ``signature`` (under ``key``); its key."""
@@ -258,13 +268,10 @@ class Deposing:
         """
         if self.config.base_rotations == "identity":
             return None
-        faces_np = faces.detach().cpu().numpy() if torch.is_tensor(faces) else np.asarray(faces)
-        reference = self.reference_for(faces_np, pose.shape[1])
-        if reference is None:
+        found = self._canonical_reference(faces, pose.shape[1])
+        if found is None:
             return None
-        ref = torch.as_tensor(np.asarray(reference, dtype=np.float64))[None]  # (1, V, 3)
-        ref = identity_frame(ref).to_canonical(ref).numpy()
-        transfer = self.transfer_for(torch.as_tensor(faces_np), pose.shape[1])
+        faces_np, ref, transfer = found
         rests = torch.as_tensor(
             self._depose_poses(
                 np.asarray(pose, dtype=np.float64), ref, transfer, faces_np, fit, learnt
