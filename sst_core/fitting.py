@@ -200,15 +200,27 @@ def can_fit(topology: str) -> bool:
     return len(_rig(topology).regions) >= REGIONS_NEEDED
 
 
-def _lbfgs(params, loss_fn, iterations: int) -> None:
+def lbfgs(
+    params,
+    loss_fn,
+    iterations: int,
+    history_size: int = 30,
+    tolerance_grad: float = 1e-12,
+    tolerance_change: float = 1e-16,
+) -> None:
+    """Minimise ``loss_fn()`` over ``params`` by L-BFGS (strong Wolfe line search), in place.
+
+    The defaults run the full ``iterations`` (the fits of this module);
+    :mod:`sst_core.register_fit` passes torch's own tolerances and a shorter history.
+    """
     optimiser = torch.optim.LBFGS(
         params,
         lr=1.0,
         max_iter=iterations,
-        history_size=30,
+        history_size=history_size,
         line_search_fn="strong_wolfe",
-        tolerance_grad=1e-12,
-        tolerance_change=1e-16,
+        tolerance_grad=tolerance_grad,
+        tolerance_change=tolerance_change,
     )
 
     def closure():
@@ -248,12 +260,12 @@ def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, iterations: int) -> torch.Tens
     probed = []
     for start in starts:
         value = start.clone().requires_grad_(True)
-        _lbfgs([value], lambda: loss(value), BUILD_PROBE)
+        lbfgs([value], lambda: loss(value), BUILD_PROBE)
         with torch.no_grad():
             probed.append((float(loss(value)), len(probed), value))
     finished = []
     for _, order, value in sorted(probed, key=lambda item: item[:2])[:BUILD_KEPT]:
-        _lbfgs([value], lambda: loss(value), iterations)
+        lbfgs([value], lambda: loss(value), iterations)
         with torch.no_grad():
             finished.append((float(loss(value)), order, value))
     return min(finished, key=lambda item: item[:2])[2].detach().clamp(0, 1)
@@ -323,8 +335,8 @@ def fit_anny(
             posed, _ = rig.skin(coefficients, roma.rotvec_to_rotmat(rotvecs), root, rows)
             return (posed[0] - target).pow(2).sum(-1)  # (R,) m^2
 
-        _lbfgs([rotvecs, root, value], lambda: error().mean() * 1e6, pose_iterations)
-        _lbfgs(
+        lbfgs([rotvecs, root, value], lambda: error().mean() * 1e6, pose_iterations)
+        lbfgs(
             [rotvecs, root, value],
             lambda: torch.log1p(error() / ROBUST_SCALE_M**2).mean(),
             pose_iterations // 2,

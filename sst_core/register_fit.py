@@ -17,6 +17,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from sst_core.body import DEFAULT_TOPOLOGY, PHENOTYPE_KEYS, get_body
+from sst_core.fitting import lbfgs
 from sst_core.geometry import vertex_normals
 
 FIT_BONES = (
@@ -154,17 +155,8 @@ class _Fit:
 
 
 def _lbfgs(params, loss_fn, iterations: int) -> None:
-    optimiser = torch.optim.LBFGS(
-        params, lr=1.0, max_iter=iterations, history_size=20, line_search_fn="strong_wolfe"
-    )
-
-    def closure():
-        optimiser.zero_grad()
-        loss = loss_fn()
-        loss.backward()
-        return loss
-
-    optimiser.step(closure)
+    """:func:`sst_core.fitting.lbfgs` with torch's tolerances and a history of 20."""
+    lbfgs(params, loss_fn, iterations, 20, tolerance_grad=1e-7, tolerance_change=1e-9)
 
 
 def _pairs(

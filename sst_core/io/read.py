@@ -1,11 +1,7 @@
-"""Mesh files in: checked on the way in (part of :mod:`sst_core.io`).
+"""Mesh files in, checked on the way in: the reading half of :mod:`sst_core.io`.
 
-Vertex order is the correspondence between meshes, so nothing here merges or reorders
-vertices (STL, which stores no shared vertices, is the one exception, see
-:func:`read_mesh`). Every problem with a user's file is an :class:`InputError` whose message
-is one line naming the file. Our convention (as the body model's): metres, Z up, the body
-facing -Y. A file's up axis is decided once for a whole set of meshes
-(:func:`decide_files_up`, :mod:`sst_core.upaxis`), never per file, so no pose is refused.
+The package docstring gives the rules (vertex order kept, one-line :class:`InputError`,
+metres, Z up, the up axis decided once per set).
 """
 
 import dataclasses
