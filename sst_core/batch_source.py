@@ -18,11 +18,16 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import torch
 
-from sst_core.batches import Batch, WholeBatch, cut_batch, whole_inputs
+from sst_core.batches import Batch, cut_batch, whole_inputs
 from sst_core.corpus import Corpus, Triplets
 from sst_core.geometry import mesh_edges
 from sst_core.train_config import TrainConfig
 from sst_core.transfer import deposer_run
+
+# the training meshings (sst_core.meshing.training_meshing): seeds 1, 2, ... at these
+# densities in turn (vertices per vertex of anny's topology), made when first drawn (about
+# 15 s each); the one reserved for evaluation is neither
+MESHING_DENSITIES = (0.3, 0.45, 0.7, 0.9, 1.3, 1.8)
 
 
 def posing_bodies(triplets: Triplets) -> Triplets:
@@ -33,7 +38,25 @@ def posing_bodies(triplets: Triplets) -> Triplets:
         target=triplets.source,
         identity_motion=triplets.motion,
         identity_frame=triplets.frame,
+        target_builds=triplets.source_builds,
     )
+
+
+def on_meshing(triplets: Triplets, corpus_faces, meshing) -> Triplets:
+    """``triplets`` resampled onto another meshing of anny's surface (exact ground truth).
+
+    Their base takes the path a template that is not anny's takes at inference: no
+    reference body, so no de-posing and rotations read from the identity
+    (``pose_rest`` is dropped).
+    """
+    from sst_core.meshing import resample
+
+    def move(x):
+        return torch.from_numpy(resample(x, corpus_faces, meshing.face_index, meshing.weights))
+
+    dtype = triplets.pose.dtype
+    moved = {k: move(getattr(triplets, k)).to(dtype) for k in ("pose", "identity", "gt")}
+    return dataclasses.replace(triplets, **moved, pose_rest=None)
 
 
 class BatchSource:
@@ -91,6 +114,7 @@ class BatchSource:
         self._prefetch = ThreadPoolExecutor(1) if self.base is not None else None
         self._next = None  # the batch drawn ahead, a future
         self._pending = None  # the draw state before it
+        self._meshings = {}  # index into MESHING_DENSITIES -> (Meshing, faces, edges)
 
     def next(self) -> Batch:
         """The next step's batch (and, drawing ahead, the one after it started)."""
@@ -113,27 +137,51 @@ class BatchSource:
 
     def draw(self, generator: torch.Generator) -> Batch:
         """Sample training triplets and cut their batch, its subsets drawn from ``generator``."""
+        whole, edges = self.draw_whole(with_edges=True)
         return cut_batch(
-            self.draw_whole(), self.edges, self.config.max_vertices, generator, self.device,
-            self.pools_pose,
-        )  # fmt: skip
+            whole, edges, self.config.max_vertices, generator, self.device, self.pools_pose
+        )
 
-    def draw_whole(self) -> WholeBatch:
-        """Sample training triplets: their whole-mesh inputs (:func:`whole_inputs`)."""
+    def draw_whole(self, with_edges: bool = False):
+        """Sample training triplets: their whole-mesh inputs (:func:`whole_inputs`).
+
+        A share of the batches (``TrainConfig.meshing_share``) is resampled onto one of
+        the training meshings (:func:`on_meshing`); ``with_edges`` also returns the
+        batch's mesh edges, ``(WholeBatch, (E, 2))``.
+        """
         cfg = self.config
         if cfg.task == "depose":  # the posing bodies, de-posed fully as the base de-poses
-            sampled = self.corpus.sample("train", cfg.batch, self.rng, 0.0, cfg.random_share)
+            sampled = self.corpus.sample("train", cfg.batch, self.rng, 0.0, cfg.random_share,
+                                         cfg.build_share)  # fmt: skip
             triplets = self.deposing(posing_bodies(sampled))
             depose = functools.partial(self.depose, ramp=False)
         else:
             triplets = self.corpus.sample(
-                "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share
-            )
+                "train", cfg.batch, self.rng, cfg.identity_posed, cfg.random_share,
+                cfg.build_share,
+            )  # fmt: skip
             depose = self.depose
         if self.true_rests:
-            rest = self.corpus.neutral(triplets.source).to(triplets.pose.dtype)
-            triplets = dataclasses.replace(triplets, pose_rest=rest)
-        return whole_inputs(triplets, self.faces, self.base, depose)
+            rest = self.corpus.neutral(triplets.source, triplets.source_builds)
+            triplets = dataclasses.replace(triplets, pose_rest=rest.to(triplets.pose.dtype))
+        faces, edges = self.faces, self.edges
+        if cfg.task != "depose" and cfg.meshing_share and self.rng.random() < cfg.meshing_share:
+            meshing, mesh_faces, edges = self.meshing(int(self.rng.integers(cfg.meshings)))
+            triplets = on_meshing(triplets, self.corpus.faces, meshing)
+            faces = mesh_faces if self.faces is not None else None
+        whole = whole_inputs(triplets, faces, self.base, depose)
+        return (whole, edges) if with_edges else whole
+
+    def meshing(self, index: int) -> tuple:
+        """Training meshing ``index``: ``(Meshing, faces (F, 3) tensor, edges (E, 2))``."""
+        if index not in self._meshings:
+            from sst_core.meshing import training_meshing
+
+            density = MESHING_DENSITIES[index % len(MESHING_DENSITIES)]
+            meshing = training_meshing(index + 1, density, self.corpus.config.topology)
+            faces = torch.as_tensor(meshing.faces, dtype=torch.int64)
+            self._meshings[index] = (meshing, faces, mesh_edges(meshing.faces))
+        return self._meshings[index]
 
     def deposing(self, triplets: Triplets) -> Triplets:
         """Triplets of the de-posing task (``TrainConfig.task``) from posed identities."""
@@ -141,7 +189,7 @@ class BatchSource:
         return dataclasses.replace(
             triplets,
             pose=pose.expand(len(triplets.target), -1, -1).contiguous(),
-            gt=self.corpus.neutral(triplets.target).to(triplets.pose.dtype),
+            gt=self.corpus.neutral(triplets.target, triplets.target_builds).to(triplets.pose.dtype),
         )
 
     def _draw_state(self) -> dict:

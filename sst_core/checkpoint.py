@@ -204,10 +204,13 @@ def read_deposer(path, topology: str) -> dict:
     """The network of a de-posing run (``sst-train --task depose``) of ``topology``.
 
     Returns ``{"method", "model_config", "step", "generator"}``, the form a model embeds
-    (:func:`export_checkpoint`); a checkpoint of another task, method or topology is an
-    :class:`InputError`.
+    (:func:`export_checkpoint`); an exported model of ``topology`` gives the de-poser it
+    embeds (a fine-tune of the shipped model keeps the shipped de-poser). A checkpoint
+    of another task, method or topology is an :class:`InputError`.
     """
     data = read_checkpoint(path)
+    if isinstance(data.get("deposer"), dict) and data.get("topology") == topology:
+        return dict(data["deposer"])
     task = data.get("train_config", {}).get("task", "transfer")
     reads_base = getattr(GENERATORS.get(data.get("method", "sst")), "reads_base", False)
     if task != "depose" or not reads_base or data["topology"] != topology:

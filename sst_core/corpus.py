@@ -36,6 +36,7 @@ from tqdm import tqdm
 from sst_core import motions as motion_library
 from sst_core.atomic import atomic_write_bytes, npy_bytes
 from sst_core.body import DEFAULT_TOPOLOGY, BodyModel, Identity, RestShape, get_body
+from sst_core.builds import random_build, with_builds
 from sst_core.identities import DETAIL_IDENTITIES, VALIDATION_IDENTITIES, training_identities
 
 FORMAT_VERSION = 2
@@ -95,6 +96,9 @@ class Triplets:
         The source identity in the neutral pose, ``(B, V, 3)``, where a trainer gives it:
         the base of a ``"fitted"`` model reads it
         (:meth:`sst_core.residual.BaseResidual.with_base`).
+    source_builds, target_builds : tuple or None
+        Per row, the :class:`sst_core.builds.Build` added to the source's or the target's
+        rest shape (or None), where :meth:`Corpus.sample` drew builds.
     """
 
     pose: torch.Tensor  # (B, V, 3)
@@ -107,6 +111,8 @@ class Triplets:
     identity_motion: np.ndarray  # (B,)
     identity_frame: np.ndarray  # (B,)
     pose_rest: torch.Tensor | None = None  # (B, V, 3)
+    source_builds: tuple | None = None  # (B,) Build or None
+    target_builds: tuple | None = None  # (B,) Build or None
 
 
 def all_identities(config: CorpusConfig) -> list:
@@ -311,6 +317,7 @@ class Corpus:
         self.motions = self.manifest["motions"]
         self.body = get_body(self.config.topology)
         self.faces = np.load(self.path / "faces.npy")
+        self._faces_t = torch.as_tensor(self.faces, dtype=torch.int64)
         rest = {
             k: torch.from_numpy(np.load(self.path / f"identities/{k}.npy")) for k in REST_ARRAYS
         }
@@ -335,9 +342,12 @@ class Corpus:
             )
         return self._motion_cache[index]
 
-    def rest_shape(self, indices) -> RestShape:
-        """Stored rest shapes of identities, batched."""
-        return self._shapes.take(np.asarray(indices))
+    def rest_shape(self, indices, builds=None) -> RestShape:
+        """Stored rest shapes of identities, batched, with their ``builds`` where given."""
+        shape = self._shapes.take(np.asarray(indices))
+        if builds is None or not any(b is not None for b in builds):
+            return shape
+        return with_builds(shape, list(builds), self._faces_t)
 
     def garment_offsets(self, indices) -> torch.Tensor:
         """Length of each vertex's garment offset in the rest pose, ``(B, V)`` metres.
@@ -350,15 +360,21 @@ class Corpus:
         dressed = self.body.rest_shape(idents).vertices
         return (dressed - self.body.rest_shape(bare).vertices).norm(dim=-1)  # (B, V)
 
-    def neutral(self, indices) -> torch.Tensor:
-        """Identities in the neutral pose, ``(B, V, 3)``."""
-        return self._neutral[torch.as_tensor(np.asarray(indices), dtype=torch.int64)]
+    def neutral(self, indices, builds=None) -> torch.Tensor:
+        """Identities in the neutral pose, ``(B, V, 3)``, with their ``builds`` where given."""
+        out = self._neutral[torch.as_tensor(np.asarray(indices), dtype=torch.int64)]
+        rows = [] if builds is None else [b for b, build in enumerate(builds) if build is not None]
+        if rows:
+            index = np.asarray(indices)[rows]
+            shape = self.rest_shape(index, [builds[b] for b in rows])
+            out[rows] = self.body.pose(shape, *self.body.neutral_pose(len(rows)))
+        return out
 
-    def pose_frames(self, identities, motions, frames) -> torch.Tensor:
-        """Identities posed at motion frames (one each), ``(B, V, 3)``."""
+    def pose_frames(self, identities, motions, frames, builds=None) -> torch.Tensor:
+        """Identities posed at motion frames (one each, with its build if any), ``(B, V, 3)``."""
         rot = torch.stack([self.motion_arrays(m)[0][f] for m, f in zip(motions, frames)])
         trans = torch.stack([self.motion_arrays(m)[1][f] for m, f in zip(motions, frames)])
-        return self.body.pose(self.rest_shape(identities), rot, trans)
+        return self.body.pose(self.rest_shape(identities, builds), rot, trans)
 
     def _motions_of(self, splits) -> np.ndarray:
         return np.array([i for i, m in enumerate(self.motions) if m["split"] in splits])
@@ -380,6 +396,7 @@ class Corpus:
         rng: np.random.Generator,
         identity_posed: float = 0.0,
         random_share: float | None = None,
+        build_share: float = 0.0,
     ) -> Triplets:
         """Draw a batch of triplets, posed on demand.
 
@@ -398,6 +415,10 @@ class Corpus:
         random_share : float, optional
             Probability, per triplet, of a random clip rather than a keyframed one; by
             default every motion of the split is equally likely.
+        build_share : float
+            Probability, per body (the source and the target of each triplet on their own),
+            of a build past anny's (:func:`sst_core.builds.random_build`) added to its rest
+            shape; 0 draws nothing more from ``rng``.
         """
         sources, targets, motions = self.members(split)
         source = rng.choice(sources, batch)
@@ -418,8 +439,12 @@ class Corpus:
                 rng.choice(motions[~is_random], batch),
             )
         frame = self._frames(motion, rng)
+        builds = None
+        if build_share > 0:
+            builds = tuple(random_build(rng) if rng.random() < build_share else None
+                           for _ in range(2 * batch))  # fmt: skip
         posed = self.pose_frames(
-            np.concatenate([source, target]), np.tile(motion, 2), np.tile(frame, 2)
+            np.concatenate([source, target]), np.tile(motion, 2), np.tile(frame, 2), builds
         )
         identity_splits = split_definition(split)[3]
         # an identity mesh comes in a plausible pose: a keyframed one, not a random clip's
@@ -431,14 +456,17 @@ class Corpus:
         shown = rng.random(batch) < chance
         identity_motion = np.where(shown, rng.choice(pose_motions, batch), -1)
         identity_frame = np.where(shown, self._frames(np.maximum(identity_motion, 0), rng), -1)
-        identity = self.neutral(target)
+        target_builds = None if builds is None else builds[batch:]
+        identity = self.neutral(target, target_builds)
         if shown.any():
             identity[shown] = self.pose_frames(
-                target[shown], identity_motion[shown], identity_frame[shown]
-            )
+                target[shown], identity_motion[shown], identity_frame[shown],
+                None if builds is None else [target_builds[b] for b in np.flatnonzero(shown)],
+            )  # fmt: skip
         return Triplets(
             posed[:batch], identity, posed[batch:], source, target, motion, frame,
-            identity_motion, identity_frame,
+            identity_motion, identity_frame, None,
+            None if builds is None else builds[:batch], target_builds,
         )  # fmt: skip
 
     def eval_triplets(self, split: str, count: int | None = None) -> Triplets:

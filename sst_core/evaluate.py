@@ -34,7 +34,10 @@ from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import SPLITS, Corpus, Triplets
 from sst_core.errors import InputError
 from sst_core.external import (
+    BUILD_SPLIT,
     FOREIGN_SPLIT,
+    build_summary,
+    build_triplets,
     for_faces,
     foreign_summary,
     foreign_triplets,
@@ -305,6 +308,7 @@ def evaluate(
     if external is not None:
         data[FOREIGN_SPLIT], meshing = foreign_triplets(corpus)
         faces[FOREIGN_SPLIT] = meshing.faces
+        data[BUILD_SPLIT], faces[BUILD_SPLIT] = build_triplets(corpus), corpus.faces
     methods, ms_per_frame = {}, {}
     runs = sum(len(v) for v in models.values())
     bar = tqdm(total=runs * len(data), desc="sst-eval", disable=not progress)
@@ -354,6 +358,7 @@ def evaluate(
         networks = {name: seeds[0] for name, seeds in models.items()}
         report.external = run_external(networks, external, up)
         report.external[FOREIGN_SPLIT] = foreign_summary(methods, meshing)
+        report.external[BUILD_SPLIT] = build_summary(methods)
     return report
 
 

@@ -11,6 +11,10 @@ Three measures, each for every method evaluated and for the two baselines (the A
   enclosed volume against the identity's in % (:func:`volume_error_pct`: did the build
   come across?) and the mean angle between corresponding vertex normals of output and
   source in degrees (:func:`normal_angle_deg`: did the pose?).
+- **val_extreme_build**: the same triplets with each identity (and its ground truth) given
+  one of the held-out builds past anny's phenotype space (:func:`sst_core.builds.eval_builds`,
+  a seed training never draws from) before skinning, so the ground truth stays exact
+  (:func:`build_triplets`); RMSE and its ratio to ``val_unseen_identity``.
 - **val_foreign_template**: the corpus's ``val_unseen_both`` triplets (unseen identities x
   unseen motions) resampled onto the meshing reserved for evaluation
   (:data:`sst_core.meshing.EVAL_MESHING`), exact ground truth through barycentric
@@ -40,6 +44,7 @@ from sst_core.upaxis import decide_up
 
 FOREIGN_SPLIT = "val_foreign_template"
 FOREIGN_FROM = "val_unseen_both"  # the corpus split resampled onto the held-out meshing
+BUILD_SPLIT = "val_extreme_build"  # the same triplets, each identity given a held-out build
 RATIO_SPLIT = "val_unseen_identity"
 ENV_ROOT = "SST_EXTERNAL"
 ARAP, COPY = "arap", "copy_input"
@@ -405,6 +410,44 @@ def foreign_triplets(corpus, meshing=None):
     return dataclasses.replace(triplets, **moved), meshing
 
 
+def build_triplets(corpus):
+    """:data:`FOREIGN_FROM`'s evaluation triplets, each identity given a held-out build.
+
+    The identity mesh (neutral, or posed where the split poses it) and the ground truth
+    are posed again from the identity's rest shape plus its build
+    (:func:`sst_core.builds.eval_builds`, one per triplet); the source is unchanged.
+    """
+    import dataclasses
+
+    from sst_core.builds import eval_builds
+
+    triplets = corpus.eval_triplets(FOREIGN_FROM)
+    builds = eval_builds(len(triplets.target))
+    gt = corpus.pose_frames(triplets.target, triplets.motion, triplets.frame, builds)
+    identity = corpus.neutral(triplets.target, builds)
+    posed = np.flatnonzero(triplets.identity_motion >= 0)
+    if len(posed):
+        identity[posed] = corpus.pose_frames(
+            triplets.target[posed], triplets.identity_motion[posed],
+            triplets.identity_frame[posed], [builds[b] for b in posed],
+        )  # fmt: skip
+    return dataclasses.replace(triplets, identity=identity, gt=gt, target_builds=tuple(builds))
+
+
+def build_summary(methods: dict) -> dict:
+    """``val_extreme_build`` per method with its ratio to ``val_unseen_identity``."""
+    out = {"from_split": FOREIGN_FROM, "methods": {}}
+    for name, by_split in methods.items():
+        if BUILD_SPLIT not in by_split:
+            continue
+        m = by_split[BUILD_SPLIT]
+        row = {"rmse_m": m["rmse_m"], "rmse_centred_m": m["rmse_centred_m"]}
+        if RATIO_SPLIT in by_split:
+            row[f"ratio_to_{RATIO_SPLIT}"] = m["rmse_m"] / by_split[RATIO_SPLIT]["rmse_m"]
+        out["methods"][name] = row
+    return out
+
+
 def foreign_summary(methods: dict, meshing) -> dict:
     """``val_foreign_template`` per method with its ratio to ``val_unseen_identity``.
 
@@ -474,6 +517,16 @@ def render_markdown(external: dict) -> str:
                   ""]  # fmt: skip
         rows = []
         for name, m in foreign["methods"].items():
+            ratio = m.get(f"ratio_to_{RATIO_SPLIT}")
+            rows.append([name, f"{1000 * m['rmse_m']:.1f}", f"{1000 * m['rmse_centred_m']:.1f}",
+                         f"{ratio:.2f}" if ratio is not None else "-"])  # fmt: skip
+        lines += _table(["method", "RMSE", "centred RMSE", f"/ {RATIO_SPLIT}"], rows)
+    builds = external.get(BUILD_SPLIT, {})
+    if builds.get("methods"):
+        lines += ["", f"{BUILD_SPLIT}: {builds['from_split']} with each identity given a "
+                  "held-out build past anny's (sst_core.builds.eval_builds), mm.", ""]  # fmt: skip
+        rows = []
+        for name, m in builds["methods"].items():
             ratio = m.get(f"ratio_to_{RATIO_SPLIT}")
             rows.append([name, f"{1000 * m['rmse_m']:.1f}", f"{1000 * m['rmse_centred_m']:.1f}",
                          f"{ratio:.2f}" if ratio is not None else "-"])  # fmt: skip

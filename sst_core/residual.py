@@ -208,11 +208,11 @@ class BaseResidual(Deposing, Generator):
 
     # -- the base -----------------------------------------------------------------------
     def transfer_for(self, faces: torch.Tensor, n_vertices: int) -> RotationTransfer:
-        """The factorised :class:`RotationTransfer` of one topology (cached, 4 at most)."""
+        """The factorised :class:`RotationTransfer` of one topology (cached: 8 at most)."""
         array = faces.detach().cpu().numpy().astype(np.int64)
         key = (n_vertices, array.shape, array.tobytes())
         if key not in self._transfers:
-            if len(self._transfers) >= 4:
+            if len(self._transfers) >= 8:
                 self._transfers.pop(next(iter(self._transfers)))
             self._transfers[key] = RotationTransfer(array, n_vertices)
         return self._transfers[key]

@@ -71,6 +71,16 @@ class TrainConfig:
     random_share : float
         Probability, per triplet, that the pose comes from a random clip
         (:mod:`sst_core.motions.random_poses`) rather than the keyframed library.
+    build_share : float
+        Probability, per body of a triplet (source and target on their own), of a build
+        past anny's phenotype space added to its rest shape before skinning
+        (:mod:`sst_core.builds`: belly, chest, hips, thighs, arms, heavier or thinner).
+    meshing_share : float
+        Probability, per batch, that the batch is resampled onto one of ``meshings``
+        other meshings of anny's surface (:mod:`sst_core.meshing`, exact ground truth),
+        taking the path a template that is not anny's takes at inference.
+    meshings : int
+        How many training meshings (:data:`sst_core.batch_source.MESHING_DENSITIES`).
     normals : bool
         Feed vertex normals to the network (:attr:`sst_core.model.ModelConfig.normals`).
     base_rotations : str
@@ -135,6 +145,9 @@ class TrainConfig:
     identity_posed: float = 0.5
     deposer: str = ""
     random_share: float = 0.5
+    build_share: float = 0.0
+    meshing_share: float = 0.0
+    meshings: int = 6
     normals: bool = True
     base_rotations: str = "identity"
     context: tuple = ()
@@ -170,7 +183,7 @@ class TrainConfig:
         at_least = {
             "steps": 1, "batch": 1, "max_vertices": 1, "dist_vertices": 1,
             "val_every": 1, "val_triplets": 1, "ckpt_every": 1, "log_every": 1,
-            "warmup": 0, "threads": 0, "minutes": 0,
+            "warmup": 0, "threads": 0, "minutes": 0, "meshings": 1,
         }  # fmt: skip
         for name, low in at_least.items():
             value = getattr(self, name)
@@ -181,7 +194,7 @@ class TrainConfig:
                 raise InputError(cli_flag(name), f"must be positive, got {getattr(self, name)}")
         if not 0 <= self.lr_min <= self.lr:
             raise InputError(cli_flag("lr_min"), f"must lie in [0, --lr], got {self.lr_min}")
-        for name in ("identity_posed", "random_share"):
+        for name in ("identity_posed", "random_share", "build_share", "meshing_share"):
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(cli_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
         for name, valid in (("loss", LOSS_KINDS), ("task", TASKS)):

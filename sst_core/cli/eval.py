@@ -16,7 +16,14 @@ from sst_core.cli.common import run
 from sst_core.corpus import SPLITS
 from sst_core.errors import InputError
 from sst_core.evaluate import check_targets, evaluate, parse_method, write_report
-from sst_core.external import FOREIGN_FROM, FOREIGN_SPLIT, default_root, missing, notes
+from sst_core.external import (
+    BUILD_SPLIT,
+    FOREIGN_FROM,
+    FOREIGN_SPLIT,
+    default_root,
+    missing,
+    notes,
+)
 from sst_core.upaxis import given_up
 
 
@@ -46,7 +53,8 @@ def parser() -> argparse.ArgumentParser:
                    "shared/external beside the repository; skipped with a note if absent)")
     p.add_argument("--no-external", action="store_true", help="skip the external checks, "
                    f"and {FOREIGN_SPLIT} ({FOREIGN_FROM} resampled onto the held-out "
-                   "meshing of sst_core.meshing), which runs with them")
+                   f"meshing of sst_core.meshing) and {BUILD_SPLIT} (its identities given "
+                   "held-out builds, sst_core.builds), which run with them")
     upaxis.add_arguments(p)
     p.add_argument("--batch", type=int, default=4, help="triplets per forward pass")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
