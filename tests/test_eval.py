@@ -251,8 +251,8 @@ def test_detail_rmse_is_the_rmse_over_garment_vertices(tiny_corpus):
 
 
 def test_external_checks_and_the_foreign_template(tiny_corpus, tmp_path, capsys):
-    """By default sst-eval adds val_foreign_template; an absent external folder is one line."""
-    from sst_core.external import FOREIGN_FROM, FOREIGN_SPLIT
+    """By default sst-eval adds the two held-out splits; an absent external folder is one line."""
+    from sst_core.external import BUILD_SPLIT, FOREIGN_FROM, FOREIGN_SPLIT, build_triplets
     from sst_core.meshing import EVAL_SEED
 
     out = tmp_path / "out"
@@ -268,12 +268,13 @@ def test_external_checks_and_the_foreign_template(tiny_corpus, tmp_path, capsys)
     assert foreign["from_split"] == FOREIGN_FROM and foreign["meshing"]["seed"] == EVAL_SEED
     for name in ("copy_input", "arap"):
         by_split = report["methods"][name]
-        assert list(by_split) == ["val_unseen_identity", FOREIGN_SPLIT]
-        m = foreign["methods"][name]
-        assert m["rmse_m"] == by_split[FOREIGN_SPLIT]["rmse_m"] > 0
-        assert m["ratio_to_val_unseen_identity"] == pytest.approx(
-            m["rmse_m"] / by_split["val_unseen_identity"]["rmse_m"]
-        )
+        assert list(by_split) == ["val_unseen_identity", FOREIGN_SPLIT, BUILD_SPLIT]
+        for split in (FOREIGN_SPLIT, BUILD_SPLIT):
+            m = ext[split]["methods"][name]
+            assert m["rmse_m"] == by_split[split]["rmse_m"] > 0
+            assert m["ratio_to_val_unseen_identity"] == pytest.approx(
+                m["rmse_m"] / by_split["val_unseen_identity"]["rmse_m"]
+            )
     # the copy floor on the foreign template is that of the resampled triplets
     from sst_core.external import foreign_triplets
 
@@ -281,7 +282,11 @@ def test_external_checks_and_the_foreign_template(tiny_corpus, tmp_path, capsys)
     assert triplets.pose.shape[1] == meshing.n_vertices != Corpus(tiny_corpus).n_vertices
     copy = report["methods"]["copy_input"][FOREIGN_SPLIT]["rmse_m"]
     assert copy == pytest.approx(float(np.mean(rmse(triplets.pose, triplets.gt))), rel=1e-5)
+    held_out = build_triplets(Corpus(tiny_corpus))  # the builds are in the ground truth
+    copy = report["methods"]["copy_input"][BUILD_SPLIT]["rmse_m"]
+    assert copy == pytest.approx(float(np.mean(rmse(held_out.pose, held_out.gt))), rel=1e-5)
     md = (out / "report.md").read_text()
     assert "## External checks" in md and f"## {FOREIGN_SPLIT}" in md
+    assert f"## {BUILD_SPLIT}" in md
     assert main([*args, "--force", "--no-external"]) == 0
     assert "external" not in json.loads((out / "report.json").read_text())
