@@ -434,18 +434,23 @@ def build_triplets(corpus):
     return dataclasses.replace(triplets, identity=identity, gt=gt, target_builds=tuple(builds))
 
 
-def build_summary(methods: dict) -> dict:
-    """``val_extreme_build`` per method with its ratio to ``val_unseen_identity``."""
-    out = {"from_split": FOREIGN_FROM, "methods": {}}
+def _split_rows(methods: dict, split: str) -> dict:
+    """``{method: {"rmse_m", "rmse_centred_m", "ratio_to_val_unseen_identity"}}`` of a split."""
+    rows = {}
     for name, by_split in methods.items():
-        if BUILD_SPLIT not in by_split:
+        if split not in by_split:
             continue
-        m = by_split[BUILD_SPLIT]
+        m = by_split[split]
         row = {"rmse_m": m["rmse_m"], "rmse_centred_m": m["rmse_centred_m"]}
         if RATIO_SPLIT in by_split:
             row[f"ratio_to_{RATIO_SPLIT}"] = m["rmse_m"] / by_split[RATIO_SPLIT]["rmse_m"]
-        out["methods"][name] = row
-    return out
+        rows[name] = row
+    return rows
+
+
+def build_summary(methods: dict) -> dict:
+    """``val_extreme_build`` per method with its ratio to ``val_unseen_identity``."""
+    return {"from_split": FOREIGN_FROM, "methods": _split_rows(methods, BUILD_SPLIT)}
 
 
 def foreign_summary(methods: dict, meshing) -> dict:
@@ -462,16 +467,18 @@ def foreign_summary(methods: dict, meshing) -> dict:
 
     spec = {**dataclasses.asdict(meshing.spec), "n_vertices": meshing.n_vertices,
             "n_faces": len(meshing.faces)}  # fmt: skip
-    out = {"from_split": FOREIGN_FROM, "meshing": spec, "methods": {}}
-    for name, by_split in methods.items():
-        if FOREIGN_SPLIT not in by_split:
-            continue
-        m = by_split[FOREIGN_SPLIT]
-        row = {"rmse_m": m["rmse_m"], "rmse_centred_m": m["rmse_centred_m"]}
-        if RATIO_SPLIT in by_split:
-            row[f"ratio_to_{RATIO_SPLIT}"] = m["rmse_m"] / by_split[RATIO_SPLIT]["rmse_m"]
-        out["methods"][name] = row
-    return out
+    return {"from_split": FOREIGN_FROM, "meshing": spec,
+            "methods": _split_rows(methods, FOREIGN_SPLIT)}  # fmt: skip
+
+
+def _split_table(rows: dict) -> list:
+    """The markdown table of :func:`_split_rows`, millimetres."""
+    body = []
+    for name, m in rows.items():
+        ratio = m.get(f"ratio_to_{RATIO_SPLIT}")
+        body.append([name, f"{1000 * m['rmse_m']:.1f}", f"{1000 * m['rmse_centred_m']:.1f}",
+                     f"{ratio:.2f}" if ratio is not None else "-"])  # fmt: skip
+    return _table(["method", "RMSE", "centred RMSE", f"/ {RATIO_SPLIT}"], body)
 
 
 def _table(header: list, rows: list) -> list:
@@ -515,20 +522,10 @@ def render_markdown(external: dict) -> str:
         lines += ["", f"{FOREIGN_SPLIT}: {foreign['from_split']} resampled onto the held-out "
                   f"meshing (seed {spec['seed']}, {spec['n_vertices']:,} vertices), mm.",
                   ""]  # fmt: skip
-        rows = []
-        for name, m in foreign["methods"].items():
-            ratio = m.get(f"ratio_to_{RATIO_SPLIT}")
-            rows.append([name, f"{1000 * m['rmse_m']:.1f}", f"{1000 * m['rmse_centred_m']:.1f}",
-                         f"{ratio:.2f}" if ratio is not None else "-"])  # fmt: skip
-        lines += _table(["method", "RMSE", "centred RMSE", f"/ {RATIO_SPLIT}"], rows)
+        lines += _split_table(foreign["methods"])
     builds = external.get(BUILD_SPLIT, {})
     if builds.get("methods"):
         lines += ["", f"{BUILD_SPLIT}: {builds['from_split']} with each identity given a "
                   "held-out build past anny's (sst_core.builds.eval_builds), mm.", ""]  # fmt: skip
-        rows = []
-        for name, m in builds["methods"].items():
-            ratio = m.get(f"ratio_to_{RATIO_SPLIT}")
-            rows.append([name, f"{1000 * m['rmse_m']:.1f}", f"{1000 * m['rmse_centred_m']:.1f}",
-                         f"{ratio:.2f}" if ratio is not None else "-"])  # fmt: skip
-        lines += _table(["method", "RMSE", "centred RMSE", f"/ {RATIO_SPLIT}"], rows)
+        lines += _split_table(builds["methods"])
     return "\n".join(lines) + "\n"
