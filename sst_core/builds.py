@@ -43,7 +43,7 @@ RANGES = {
     "overall": (-0.012, 0.04),
 }
 REGION_CHANCE = 0.6  # each region of a drawn build is changed with this probability
-EVAL_SEED = 40_0001  # validation's builds; training_builds refuses it
+EVAL_SEED = 40_0001  # validation's builds (eval_builds); training draws from each batch's generator
 # the field is then averaged over 1-rings about (SMOOTHING_M / mean edge)^2 times (23 on
 # anny's 12,272-vertex mesh), so that creases (the navel, the crotch, the armpits) do not fold
 SMOOTHING_M = 0.05
