@@ -52,12 +52,20 @@ class ModelConfig:
         not turn the rotations (``bench/bench_base.py``). ``"learnt"``: as ``"pose"``,
         de-posed further by the model's de-posing network
         (:meth:`~sst_core.residual.BaseResidual.attach_deposer`), which keeps the body's
-        lengths better.
+        lengths better. ``"fitted"``: from the posed body's own neutral mesh (the
+        corpus's in training, anny fitted to the moving body at inference; the learnt
+        de-poser where it cannot be fitted).
     context : tuple of float
         :class:`~sst_core.residual.BaseResidual` only: lengths in metres, ascending, over
         which each vertex's 1-ring rotation and its pose-minus-base gap are also averaged
         along the surface and read by the encoder beside the vertex's own, so that a
         vertex sees how its neighbourhood bends. Empty: each vertex reads its own alone.
+    foreign_channel : bool
+        :class:`~sst_core.residual.BaseResidual` only: one more input channel, 1 where the
+        base read its rotations from the identity because the template has no neutral
+        mesh of the posed body to read them from (not anny's: the base then carries the
+        moving body's build), 0 where it read them from that neutral mesh. The two bases
+        need different corrections; without it the network cannot tell them apart.
     """
 
     encoder: tuple = (64, 128, 1024)
@@ -67,6 +75,7 @@ class ModelConfig:
     normals: bool = False
     base_rotations: str = "identity"
     context: tuple = ()
+    foreign_channel: bool = False
 
     @property
     def in_channels(self) -> int:

@@ -118,7 +118,7 @@ def _diffuse(x: torch.Tensor, operator, steps: int) -> torch.Tensor:
 
 def input_channels(config: ModelConfig) -> int:
     """Channels per vertex a :class:`BaseResidual` of ``config`` reads (``with_base``)."""
-    return BASE_CHANNELS + CONTEXT_CHANNELS * len(config.context)
+    return BASE_CHANNELS + CONTEXT_CHANNELS * len(config.context) + int(config.foreign_channel)
 
 
 def context_problem(lengths) -> str | None:
@@ -243,8 +243,10 @@ class BaseResidual(Deposing, Generator):
         -------
         torch.Tensor
             ``(B, V, input_channels(config))``: pose xyz, pose normal, base xyz, base
-            normal, the row-major rotation from the identity's 1-ring to the pose's, and
-            the :meth:`context` at each of ``config.context``'s lengths.
+            normal, the row-major rotation from the identity's 1-ring to the pose's, the
+            :meth:`context` at each of ``config.context``'s lengths and, with
+            ``config.foreign_channel``, 1 where the rotations came from the identity (no
+            neutral mesh of the pose: ``rest`` not given and none de-posed), else 0.
         """
         faces = torch.as_tensor(faces, dtype=torch.int64, device=pose.device)
         transfer = self.transfer_for(faces, pose.shape[1])
@@ -262,9 +264,12 @@ class BaseResidual(Deposing, Generator):
         base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
         rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
         inputs = torch.cat([pose, base, vertex_normals(base, faces), rot], dim=-1)
-        if not self.config.context:
-            return inputs
-        return torch.cat([inputs, self.context(inputs, transfer)], dim=-1)
+        if self.config.context:
+            inputs = torch.cat([inputs, self.context(inputs, transfer)], dim=-1)
+        if self.config.foreign_channel:
+            flag = inputs.new_full((*inputs.shape[:-1], 1), float(rest is None))
+            inputs = torch.cat([inputs, flag], dim=-1)
+        return inputs
 
     def context(self, inputs: torch.Tensor, transfer: RotationTransfer) -> torch.Tensor:
         """What each vertex's neighbourhood does, ``(B, V, CONTEXT_CHANNELS * len(context))``.

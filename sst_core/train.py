@@ -57,6 +57,7 @@ class Trainer:
             normals=config.normals,
             base_rotations=config.base_rotations,
             context=config.context,
+            foreign_channel=config.foreign_channel,
         )
         self.generator = build_generator(config.method, self.model_config)
         if config.init:

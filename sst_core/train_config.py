@@ -93,6 +93,11 @@ class TrainConfig:
         Lengths in metres, ascending, over which a base-reading model also reads each
         vertex's neighbourhood (:attr:`sst_core.model.ModelConfig.context`); empty: none.
         A warm start from a model without them gives their weights zeros.
+    foreign_channel : bool
+        A base-reading model also reads whether its base's rotations came from the
+        identity, as on a template with no neutral mesh of the pose (the meshings of
+        ``meshing_share``), or from the pose's neutral mesh
+        (:attr:`sst_core.model.ModelConfig.foreign_channel`).
     loss : str
         ``"paper"`` (the paper's weighted reconstruction, edge, distance and adversarial
         terms, :class:`~sst_core.losses.LossWeights`) or ``"npt"`` (Neural Pose
@@ -151,6 +156,7 @@ class TrainConfig:
     normals: bool = True
     base_rotations: str = "identity"
     context: tuple = ()
+    foreign_channel: bool = False
     loss: str = "paper"
     task: str = "transfer"
     init: str = ""

@@ -90,10 +90,12 @@ def test_residual_model_needs_normals():
         BaseResidual(PRESETS["tiny"])
 
 
-def _model(seed=0, trained=False, base_rotations="identity", context=()) -> BaseResidual:
+def _model(
+    seed=0, trained=False, base_rotations="identity", context=(), foreign_channel=False
+) -> BaseResidual:
     torch.manual_seed(seed)
     config = {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": base_rotations,
-              "context": list(context)}  # fmt: skip
+              "context": list(context), "foreign_channel": foreign_channel}  # fmt: skip
     model = BaseResidual(ModelConfig.from_dict(config))
     if trained:  # non-zero heads, so offsets and shift are not zero
         nn.init.normal_(model.head.weight, std=0.2)
@@ -613,6 +615,34 @@ def test_context_channels_warm_start_as_the_model_without_them(tiny_corpus, tmp_
         got = run_model(wide, t.pose, t.identity, corpus.faces)
     torch.testing.assert_close(got, want, atol=1e-6, rtol=0)
     assert wide.encoder[0].in_channels == 33 and not wide.encoder[0].weight[:, 21:].any()
+
+
+def test_the_foreign_channel_says_whether_the_base_read_the_identity(tiny_corpus, tmp_path):
+    corpus, t = _triplets(tiny_corpus, 2)
+    pose = torch.cat([t.pose, torch.zeros_like(t.pose)], dim=-1)
+    rest = t.identity  # any neutral meshes of the poses will do
+    ident = torch.cat([t.identity, torch.zeros_like(t.identity)], dim=-1)
+    plain = _model(trained=True, base_rotations="pose")
+    flagged = _model(trained=True, base_rotations="pose", foreign_channel=True)
+    assert flagged.encoder[0].in_channels == plain.encoder[0].in_channels + 1
+    given = flagged.with_base(pose, t.identity, corpus.faces, rest=rest)
+    want = plain.with_base(pose, t.identity, corpus.faces, rest=rest)
+    torch.testing.assert_close(given[..., :-1], want)  # the channel is appended, last
+    assert not given[..., -1].any()  # the pose's own neutral mesh: 0
+    foreign = _model(base_rotations="identity", foreign_channel=True)
+    read = foreign.with_base(pose, t.identity, corpus.faces)
+    assert (read[..., -1] == 1).all()  # rotations from the identity: 1
+    # a model without it warm-starts into one with it and computes the same
+    path = tmp_path / "plain.pt"
+    torch.save({"format": 2, "generator": plain.state_dict(),
+                "model_config": plain.config.to_dict()}, path)  # fmt: skip
+    warm = _model(seed=1, base_rotations="pose", foreign_channel=True)
+    warm_start(warm, str(path))
+    warm.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(warm.deform(given, warm.style(ident)),
+                                   plain.deform(want, plain.style(ident)),
+                                   atol=1e-6, rtol=0)  # fmt: skip
 
 
 def _wider(config: ModelConfig, seed=1) -> BaseResidual:
