@@ -95,6 +95,17 @@ class _Rig:
         self.indices = model.vertex_bone_indices.long()  # (V, K)
         self.n_bones = self.body.n_bones
         self.chain = (model.kinematic_chain_levels, model.kinematic_chain_indices)
+        parents = [0] + [int(p) for p in model.bone_parents[1:]]
+        self.parents = torch.tensor(parents)
+        # path[c, e] = 1 where bone e (not the root) is on the chain from the root to c, c
+        # included: a posed head is the root's plus the turned rest offsets along its chain
+        path = torch.zeros(self.n_bones, self.n_bones)
+        for c in range(1, self.n_bones):
+            e = c
+            while e:
+                path[c, e] = 1.0
+                e = parents[e]
+        self.path = path
         self.n_local = len(model.local_change_labels)
         # the phenotype's coefficients come first, then the local changes' (two each)
         self.n_phenotype = model.blendshapes.shape[0] - 2 * self.n_local
@@ -107,12 +118,15 @@ class _Rig:
                 regions.append(rows)
         self.regions = regions
         self.rigid = torch.cat(regions)  # (R,)
+        self.region_labels = torch.cat(
+            [torch.full((len(rows),), k) for k, rows in enumerate(regions)]
+        )  # (R,): which region each of rigid's vertices is in
         dense = torch.zeros(len(self.weights), self.n_bones)
         dense.scatter_add_(1, self.indices, self.weights)
         self.dense_weights = dense  # (V, J): a matrix product blends faster than a gather
         # each bone's vertices weighted by the square of their weight: its rigid fit
         self.bone_weights = dense**2  # (V, J)
-        self._cut: dict = {}  # rows -> (template, blend shapes): see _rows
+        self._cut: dict = {}  # rows -> (template, blend shapes, skinning weights): see _rows
 
     def coefficients(self, phenotype: torch.Tensor, local: bool = False) -> torch.Tensor:
         """Blend-shape coefficients of phenotypes ``(B, 6)``.
@@ -144,7 +158,7 @@ class _Rig:
 
         ``coefficients`` are the phenotype's alone (:meth:`coefficients`).
         """
-        template, shapes = self._rows(rows)
+        template, shapes, _ = self._rows(rows)
         b = coefficients.shape[0]
         vertices = template + (coefficients.to(shapes.dtype) @ shapes).reshape(b, -1, 3)
         heads = self.model.template_bone_heads[None] + torch.einsum(
@@ -153,41 +167,48 @@ class _Rig:
         return vertices.float(), heads.float()
 
     def _rows(self, rows) -> tuple:
-        """The template ``(1, R, 3)`` and phenotype blend shapes ``(C, 3R)`` of ``rows``.
+        """The template ``(1, R, 3)``, blend shapes ``(C, 3R)`` and weights ``(R, J)`` of ``rows``.
 
-        Cut once per set of rows (a fit evaluates the same rows hundreds of times).
+        The phenotype's blend shapes and the dense skinning weights, cut once per set of
+        rows (a fit evaluates the same rows hundreds of times).
         """
         key = None if rows is None else rows.numpy().tobytes()
         if key not in self._cut:
             template = self.model.template_vertices
             shapes = self.model.blendshapes[: self.n_phenotype]
+            weights = self.dense_weights
             if rows is not None:
-                template, shapes = template[rows], shapes[:, rows]
+                template, shapes, weights = template[rows], shapes[:, rows], weights[rows]
             if len(self._cut) >= 4:
                 self._cut.pop(next(iter(self._cut)))
-            self._cut[key] = (template[None], shapes.reshape(len(shapes), -1).contiguous())
+            shapes = shapes.reshape(len(shapes), -1).contiguous()
+            self._cut[key] = (template[None], shapes, weights.contiguous())
         return self._cut[key]
 
     def skin(self, coefficients, rotations, root, rows) -> tuple:
         """Posed vertices of ``rows`` and their blended transforms ``(B, R, 4, 4)``.
 
         ``rotations`` ``(B, J, 3, 3)``: each bone's rotation from rest in world axes;
-        ``root`` ``(B, 3)``: the root's head.
+        ``root`` ``(B, 3)``: the root's head. anny's ``world-orient`` forward kinematics
+        (``anny.utils.kinematics.forward_kinematic``; the rest orientations are I): a
+        bone turns by its own rotation about its head, and its head is where its parent
+        takes it, ``q_c = q_p + D_p (h_c - h_p)``, so every posed head is the root's plus
+        the turned rest offsets along its chain, one product with :attr:`path` instead of
+        a loop over the chain's levels (the fits evaluate this hundreds of times).
         """
-        from anny.utils import kinematics
-
         rest, heads = self.rest(coefficients, rows)
         b = rotations.shape[0]
-        bone_poses = torch.eye(4).repeat(b, self.n_bones, 1, 1)
-        bone_poses[..., :3, 3] = heads  # rest orientations I: the deltas are the rotations
-        deltas = torch.eye(4).repeat(b, self.n_bones, 1, 1)
-        deltas[..., :3, :3] = rotations
-        deltas[:, 0, :3, 3] = root
-        transforms, _ = kinematics.forward_kinematic(self.chain, bone_poses, deltas, "world-orient")
-        weights = self.dense_weights[rows]  # (R, J)
-        blend = (weights @ transforms.reshape(b, self.n_bones, 16)).reshape(b, -1, 4, 4)
-        posed = (blend[..., :3, :3] @ rest[..., None])[..., 0] + blend[..., :3, 3]
-        return posed, blend
+        offsets = heads - heads[:, self.parents]  # (B, J, 3); the root's is 0
+        turned = (rotations[:, self.parents] @ offsets[..., None])[..., 0]  # D_p (h_c - h_p)
+        posed_heads = root[:, None] + self.path @ turned  # (B, J, 3)
+        shifts = posed_heads - (rotations @ heads[..., None])[..., 0]  # T_c = [D_c | shift]
+        transforms = torch.cat([rotations, shifts[..., None]], dim=-1)  # (B, J, 3, 4)
+        weights = self._rows(rows)[2]  # (R, J)
+        blend = (weights @ transforms.reshape(b, self.n_bones, 12)).reshape(b, -1, 3, 4)
+        # 3x3 by 3 per vertex: products and a sum run faster than a batched matmul
+        posed = (blend[..., :3] * rest[..., None, :]).sum(-1) + blend[..., 3]
+        bottom = torch.tensor([0.0, 0.0, 0.0, 1.0]).expand(*blend.shape[:-2], 1, 4)
+        return posed, torch.cat([blend, bottom], dim=-2)
 
 
 @functools.lru_cache(maxsize=3)
@@ -241,18 +262,25 @@ def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, iterations: int) -> torch.Tens
     :data:`BUILD_STARTS` fixed random builds, runs :data:`BUILD_PROBE` iterations from
     each, goes on from the :data:`BUILD_KEPT` best and keeps the best it ends at.
     """
-    given = [mesh[rows] - mesh[rows].mean(0) for rows in rig.regions]
+    labels = rig.region_labels  # (R,): each rigid vertex's region
+    counts = torch.bincount(labels).float()[:, None]  # (K, 1)
+
+    def centred(points):  # (R, 3) -> each region's points less its mean
+        means = torch.zeros(len(counts), 3).index_add(0, labels, points) / counts
+        return points - means[labels]
+
+    target = centred(mesh[rig.rigid])
 
     def loss(value):
         rest, _ = rig.rest(rig.coefficients(value.clamp(0, 1)), rig.rigid)
-        total, start = 0.0, 0
-        for target in given:
-            part = rest[0, start : start + len(target)]
-            start += len(target)
-            part = part - part.mean(0)
-            rotation = roma.special_procrustes(target.T @ part)  # rest -> posed
-            total = total + (part @ rotation.T - target).pow(2).sum()
-        return total / len(rig.rigid) * 1e6  # mm^2
+        part = centred(rest[0])
+        # every region's rigid fit at once: rest -> posed, from its cross-covariance
+        covariance = torch.zeros(len(counts), 3, 3).index_add(
+            0, labels, target[:, :, None] * part[:, None, :]
+        )
+        rotations = roma.special_procrustes(covariance)[labels]  # (R, 3, 3)
+        moved = (rotations @ part[:, :, None])[..., 0]
+        return (moved - target).pow(2).sum() / len(rig.rigid) * 1e6  # mm^2
 
     generator = torch.Generator().manual_seed(BUILD_SEED)  # the same starts for every mesh
     starts = [torch.full((1, len(PHENOTYPE_KEYS)), 0.5)]

@@ -6,7 +6,10 @@ a :class:`~sst_core.train_config.TrainConfig` (the recipe's ``[defaults]``, then
 stage's own keys) run in ``RUN/<stage name>``. The first stage starts from scratch; a
 later one may start only from an earlier stage's output: ``"stage:NAME"`` in ``init`` or
 ``deposer`` reads ``RUN/NAME/last.pt``. Rerun, a finished stage is skipped and an
-interrupted one resumes from its own ``last.pt``::
+interrupted one resumes from its own ``last.pt``. A run that has to go on on another
+machine is carried by :func:`keep_state` (``--keep-state DIR``): every stage's ``last.pt``
+and log, a finished stage's without its optimiser and discriminator (what later stages
+read of it, 2 MB against 6.6); copied back into a run folder, the run goes on::
 
     corpus = {seed = 0, topology = "notoes"}
     [defaults]
@@ -26,10 +29,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 import sys
 import tomllib
 from pathlib import Path
 
+import torch
+
+from sst_core.atomic import atomic_path
 from sst_core.checkpoint import export_checkpoint, read_checkpoint
 from sst_core.corpus import CorpusConfig, build_corpus
 from sst_core.errors import InputError
@@ -209,3 +216,38 @@ def export_run(source, target, deposer="", average=(), mirror_average: bool = Fa
     return export_checkpoint(
         source, target, average=average, deposer=deposer, mirror_average=mirror_average
     )
+
+
+TRAINING_ONLY = ("g_opt", "d_opt", "discriminator")  # what a finished stage's state drops
+
+
+def keep_state(recipe: Recipe, out, dest, scale: float = 1.0) -> list:
+    """Copy a run's resumable state, small, into ``dest``; returns the files written.
+
+    Each stage's ``last.pt`` and ``log.jsonl`` go to ``dest/<stage>/``. A finished stage
+    (:func:`finished`) keeps what later stages and :func:`finished` read (its weights,
+    step, time and configuration), not the optimiser and discriminator states only its
+    own further training would need; an unfinished one keeps everything, so that
+    ``cp -r dest/* RUN/`` and the recipe's command go on exactly where it stopped.
+    """
+    out, dest = Path(out), Path(dest)
+    written = []
+    for name, values in recipe.stages:
+        source = out / name / "last.pt"
+        if not source.exists():
+            continue
+        config = stage_config(values, name, out, out / "corpus", scale)
+        target = dest / name / "last.pt"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if finished(config):
+            data = {k: v for k, v in read_checkpoint(source).items() if k not in TRAINING_ONLY}
+            with atomic_path(target, force=True) as part:
+                torch.save(data, part)
+        else:
+            with atomic_path(target, force=True) as part:
+                shutil.copyfile(source, part)
+        written.append(target)
+        log = out / name / "log.jsonl"
+        if log.exists():
+            written.append(Path(shutil.copyfile(log, target.parent / log.name)))
+    return written

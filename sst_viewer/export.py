@@ -5,6 +5,10 @@ images, so a figure looks exactly like the window.  A turntable is a flag of the
 export: it orbits the shared camera around the current frame, then puts the camera back.
 Files are written under a temporary name and renamed, never over an existing file unless
 ``force``, and each video is decoded again afterwards to check its frame count and size.
+A video's frames are drawn without multisampling (:data:`VIDEO_MULTISAMPLES`): in the
+software renderer of a machine without a GPU that is about 3.5 times faster a frame
+(0.08 s against 0.28 s at 1600x400, four 12,000-vertex meshes), and the encoder softens
+the edges it leaves; figures keep the window's.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from sst_viewer import state as playback
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 TURNTABLE_FRAMES = 120
+VIDEO_MULTISAMPLES = 0  # a video's frames: no multisampling (module docstring)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,6 +208,8 @@ def export_video(
     path = Path(path)
     check_target(path, force, VIDEO_SUFFIXES)
     saved_state, saved_camera = explorer.state, explorer.plotter.camera_position
+    window = explorer.plotter.render_window
+    saved_samples = window.GetMultiSamples()
     fps = fps or saved_state.fps
     if turntable:
         count = TURNTABLE_FRAMES if n_frames is None else n_frames
@@ -211,6 +218,7 @@ def export_video(
     else:
         count = saved_state.n_frames
     size = None
+    window.SetMultiSamples(VIDEO_MULTISAMPLES)
     try:
         with atomic_path(path, force=force) as part:
             writer = _Writer(part, fps)
@@ -228,6 +236,7 @@ def export_video(
             finally:
                 writer.close()
     finally:
+        window.SetMultiSamples(saved_samples)
         explorer.set_camera(saved_camera)
         explorer.set_state(saved_state)
     written = read_video_info(path)

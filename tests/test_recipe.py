@@ -2,16 +2,18 @@
 
 import json
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from sst_core.checkpoint import load_checkpoint, read_checkpoint
 from sst_core.cli.train import main
 from sst_core.corpus import Corpus
 from sst_core.errors import InputError
-from sst_core.recipe import read_recipe, stage_config
+from sst_core.recipe import keep_state, read_recipe, stage_config
 from sst_core.residual import BaseResidual
 from sst_core.transfer import transfer
 
@@ -76,6 +78,23 @@ def test_the_shipped_recipe_runs_end_to_end_resumably_at_a_tiny_budget(
     out = transfer(model, t.identity[0].numpy(), t.pose.numpy(), faces=corpus.faces)
     assert out.shape == tuple(t.pose.shape) and np.isfinite(out).all()
 
+    # the state carried to another machine: in full while the recipe's budget is not
+    # spent, a finished stage without its optimiser and discriminator
+    kept = tmp_path / "kept"
+    assert main(["--recipe", str(SHIPPED), "--out", str(run), "--keep-state", str(kept)]) == 0
+    assert "wrote 6 files" in capsys.readouterr().out
+    for stage in ("deposer", "generator", "finetune"):
+        assert read_checkpoint(kept / stage / "last.pt").keys() == read_checkpoint(
+            run / stage / "last.pt").keys()  # fmt: skip
+    slim = keep_state(read_recipe(SHIPPED), run, tmp_path / "slim", scale=1e-6)
+    deposer = read_checkpoint(tmp_path / "slim" / "deposer" / "last.pt")
+    assert len(slim) == 6 and not {"g_opt", "d_opt", "discriminator"} & deposer.keys()
+    assert all(torch.equal(v, read_checkpoint(run / "deposer" / "last.pt")["generator"][k])
+               for k, v in deposer["generator"].items())  # fmt: skip
+    elsewhere = tmp_path / "elsewhere"
+    shutil.copytree(kept, elsewhere)
+    moved = ["--recipe", str(SHIPPED), "--out", str(elsewhere), "--corpus", str(tiny_corpus)]
+
     # rerun: every stage finished, nothing trains again
     stamps = {p: p.stat().st_mtime_ns for p in run.glob("*/last.pt")}
     assert main(argv + _tiny(2)) == 0
@@ -85,6 +104,13 @@ def test_the_shipped_recipe_runs_end_to_end_resumably_at_a_tiny_budget(
     for stage in ("deposer", "generator", "finetune"):
         assert _steps(run, stage) == [1, 2, 3]
         assert read_checkpoint(run / stage / "last.pt")["step"] == 3
+    # the kept state, copied elsewhere, goes on to the same weights
+    assert main(moved + _tiny(3)) == 0
+    for stage in ("deposer", "generator", "finetune"):
+        assert _steps(elsewhere, stage) == [1, 2, 3]
+        here = read_checkpoint(run / stage / "last.pt")["generator"]
+        there = read_checkpoint(elsewhere / stage / "last.pt")["generator"]
+        assert all(torch.equal(here[k], there[k]) for k in here), stage
 
 
 @pytest.mark.parametrize(

@@ -257,9 +257,20 @@ def test_turntable_orbits_and_restores_camera_and_state(explorer, tmp_path):
     explorer.apply(lambda s: state.seek(s, 3))
     camera = explorer.plotter.camera_position
     before = explorer.state
-    written = export.export_video(
-        explorer, tmp_path / "turn.gif", turntable=True, n_frames=6, progress=False
-    )
+    window = explorer.plotter.render_window
+    samples = window.GetMultiSamples()
+    assert samples != export.VIDEO_MULTISAMPLES  # a window that multisamples
+    drawn = []  # the multisampling each video frame was drawn with
+    image = explorer.image
+    explorer.image = lambda: drawn.append(window.GetMultiSamples()) or image()
+    try:
+        written = export.export_video(
+            explorer, tmp_path / "turn.gif", turntable=True, n_frames=6, progress=False
+        )
+    finally:
+        del explorer.image
+    assert drawn == [export.VIDEO_MULTISAMPLES] * 6
+    assert window.GetMultiSamples() == samples  # the window's own, back
     assert (written.n_frames, written.size) == (6, SIZE)
     assert explorer.state == before
     np.testing.assert_allclose(explorer.plotter.camera_position.position, camera.position)

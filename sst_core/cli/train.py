@@ -25,7 +25,7 @@ from sst_core.cli.common import run
 from sst_core.corpus import Corpus
 from sst_core.errors import InputError
 from sst_core.model import PRESETS
-from sst_core.recipe import export_run, read_recipe, run_recipe
+from sst_core.recipe import export_run, keep_state, read_recipe, run_recipe
 from sst_core.residual import BASE_ROTATIONS
 from sst_core.train import train
 from sst_core.train_config import LOSS_KINDS, TASKS, TrainConfig, cli_flag
@@ -100,6 +100,13 @@ def parser(defaults: bool = True) -> argparse.ArgumentParser:
         help="run a recipe's stages in OUT, resumably (recipes/shipped.toml: the shipped model)",
     )
     p.add_argument(
+        "--keep-state",
+        metavar="DIR",
+        help="with --recipe: do not train; copy OUT's resumable state, small, into DIR "
+        "(a finished stage without its optimiser; cp -r DIR/* OUT/ to go on)",
+        **given,
+    )
+    p.add_argument(
         "--scale",
         type=float,
         default=1.0,
@@ -147,9 +154,15 @@ def _main(argv) -> int:
     if args.recipe:
         given = vars(parser(defaults=False).parse_args(argv))
         fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"out", "corpus", "weights"}
-        if other := sorted(set(given) - fields - {"out", "corpus", "recipe", "scale", "resume"}):
+        runner = {"out", "corpus", "recipe", "scale", "resume", "keep_state"}
+        if other := sorted(set(given) - fields - runner):
             flag = "--" + other[0].replace("_", "-")
             raise InputError(args.recipe, f"{flag} is not a stage setting: set it in the recipe")
+        if args.keep_state:
+            files = keep_state(read_recipe(args.recipe), args.out, args.keep_state, args.scale)
+            size = sum(f.stat().st_size for f in files) / 1e6
+            print(f"wrote {len(files)} files to {args.keep_state} ({size:.1f} MB)")
+            return 0
         overrides = {k: v for k, v in given.items() if k in fields}
         path = run_recipe(
             read_recipe(args.recipe), args.out, given.get("corpus"), overrides, args.scale
