@@ -28,24 +28,24 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from sst_core.atomic import atomic_path, atomic_write_bytes, check_target
+from sst_core.atomic import atomic_write_bytes, check_target
 from sst_core.baselines import CopyInput
 from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import SPLITS, Corpus, Triplets
 from sst_core.errors import InputError
-from sst_core.external import (
+from sst_core.external import for_faces, run_external
+from sst_core.external import render_markdown as render_external
+from sst_core.heldout import (
     BUILD_SPLIT,
     FOREIGN_SPLIT,
     build_summary,
     build_triplets,
-    for_faces,
     foreign_summary,
     foreign_triplets,
-    run_external,
 )
-from sst_core.external import render_markdown as render_external
 from sst_core.metrics import hausdorff_batch, masked_rmse, pmd, rmse, rmse_centred
 from sst_core.model import count_parameters
+from sst_core.plots import plot_splits
 from sst_core.predict import predict
 
 COPY_FLOOR = "copy_input"
@@ -283,7 +283,7 @@ def evaluate(
         :func:`sst_core.predict.predict`'s ``sequences``); False: the learnt de-poser.
     external : path-like, optional
         Run the checks of :mod:`sst_core.external` into :attr:`Report.external`: the
-        ``val_foreign_template`` split (:func:`sst_core.external.foreign_triplets`, also
+        ``val_foreign_template`` split (:func:`sst_core.heldout.foreign_triplets`, also
         reported as a split), and TOSCA and the SMPL demo from this folder, for every
         method and the ARAP and copy baselines (an absent folder is recorded as skipped).
     up : str, optional
@@ -461,33 +461,6 @@ def render_csv(report: Report) -> str:
     return buffer.getvalue()
 
 
-def plot_report(report: Report, path, force: bool = False) -> Path:
-    """``report.png``: grouped bars per split, RMSE and Hausdorff panels, millimetres."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    splits, names = _splits_of(report), list(report.methods)
-    x = np.arange(len(splits))
-    width = 0.8 / max(len(names), 1)
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2))
-    for ax, key, title in zip(axes, ("rmse_m", "hausdorff_m"), ("RMSE", "Hausdorff")):
-        for i, name in enumerate(names):
-            values = [1000 * report.methods[name][s][key] for s in splits]
-            ax.bar(x + (i - (len(names) - 1) / 2) * width, values, width, label=name)
-        ax.set_xticks(x, [s.replace("_", "\n", 1) for s in splits], fontsize=8)
-        ax.set_ylabel(f"{title} (mm)")
-        ax.set_title(f"{title} per split (mean over triplets)")
-        ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(path, force=force) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
-    return Path(path)
-
-
 def write_report(report: Report, out, force: bool = False) -> list:
     """Write ``report.md``, ``.csv``, ``.json`` and ``.png`` into ``out``; returns the paths.
 
@@ -501,5 +474,5 @@ def write_report(report: Report, out, force: bool = False) -> list:
     atomic_write_bytes(csv_path, render_csv(report).encode(), force=force)
     text = json.dumps(report.to_dict(), indent=1, sort_keys=False) + "\n"
     atomic_write_bytes(json_path, text.encode(), force=force)
-    plot_report(report, png, force=force)
+    plot_splits(report.methods, _splits_of(report), png, force=force)
     return [md, csv_path, json_path, png]

@@ -1,6 +1,6 @@
-"""Checks on meshes nobody on this project made (``../shared/external/``) and on a held-out meshing.
+"""Checks on meshes nobody on this project made (``../shared/external/``).
 
-Three measures, each for every method evaluated and for the two baselines (the ARAP fit,
+Two measures, each for every method evaluated and for the two baselines (the ARAP fit,
 :class:`sst_core.arap.ArapMethod`, and copying the source), ``report.json["external"]``:
 
 - **TOSCA self-transfer** (:data:`TOSCA_PAIRS`): identity = pose *p* of a person, source =
@@ -11,16 +11,8 @@ Three measures, each for every method evaluated and for the two baselines (the A
   enclosed volume against the identity's in % (:func:`volume_error_pct`: did the build
   come across?) and the mean angle between corresponding vertex normals of output and
   source in degrees (:func:`normal_angle_deg`: did the pose?).
-- **val_extreme_build**: the same triplets with each identity (and its ground truth) given
-  one of the held-out builds past anny's phenotype space (:func:`sst_core.builds.eval_builds`,
-  a seed training never draws from) before skinning, so the ground truth stays exact
-  (:func:`build_triplets`); RMSE and its ratio to ``val_unseen_identity``.
-- **val_foreign_template**: the corpus's ``val_unseen_both`` triplets (unseen identities x
-  unseen motions) resampled onto the meshing reserved for evaluation
-  (:data:`sst_core.meshing.EVAL_MESHING`), exact ground truth through barycentric
-  coordinates; RMSE and centred RMSE as for the other splits, and the ratio to
-  ``val_unseen_identity``. It is an ordinary split of :func:`sst_core.evaluate.evaluate`
-  (:func:`foreign_triplets`); :func:`foreign_summary` adds the ratio here.
+Beside them ``report.json["external"]`` holds the two held-out synthetic splits,
+``val_foreign_template`` and ``val_extreme_build`` (:mod:`sst_core.heldout`).
 
 The files' up axis is decided once per file from all its meshes
 (:func:`sst_core.upaxis.decide_up`), or given. Every measure here is unchanged by a
@@ -39,13 +31,10 @@ import torch
 from sst_core.arap import ArapMethod
 from sst_core.baselines import CopyInput
 from sst_core.geometry import vertex_normals
+from sst_core.heldout import BUILD_SPLIT, FOREIGN_SPLIT, markdown_table, split_table
 from sst_core.metrics import rmse_centred
 from sst_core.upaxis import decide_up
 
-FOREIGN_SPLIT = "val_foreign_template"
-FOREIGN_FROM = "val_unseen_both"  # the corpus split resampled onto the held-out meshing
-BUILD_SPLIT = "val_extreme_build"  # the same triplets, each identity given a held-out build
-RATIO_SPLIT = "val_unseen_identity"
 ENV_ROOT = "SST_EXTERNAL"
 ARAP, COPY = "arap", "copy_input"
 
@@ -378,114 +367,6 @@ def run_external(methods: dict, root=None, up: str | None = None, progress=None)
     }
 
 
-# -- the held-out meshing --------------------------------------------------------------------
-
-
-def foreign_triplets(corpus, meshing=None):
-    """:data:`FOREIGN_FROM`'s evaluation triplets resampled onto the held-out meshing.
-
-    Parameters
-    ----------
-    corpus : sst_core.corpus.Corpus
-    meshing : sst_core.meshing.Meshing, optional
-        Default :func:`sst_core.meshing.eval_meshing` of the corpus's topology (reserved:
-        never trained on).
-
-    Returns
-    -------
-    tuple
-        ``(Triplets on the new meshing, the meshing)``.
-    """
-    import dataclasses
-
-    from sst_core.meshing import eval_meshing, resample
-
-    meshing = meshing if meshing is not None else eval_meshing(corpus.config.topology)
-    triplets = corpus.eval_triplets(FOREIGN_FROM)
-
-    def move(x):
-        return torch.from_numpy(resample(x, corpus.faces, meshing.face_index, meshing.weights))
-
-    moved = {k: move(getattr(triplets, k)) for k in ("pose", "identity", "gt")}
-    return dataclasses.replace(triplets, **moved), meshing
-
-
-def build_triplets(corpus):
-    """:data:`FOREIGN_FROM`'s evaluation triplets, each identity given a held-out build.
-
-    The identity mesh (neutral, or posed where the split poses it) and the ground truth
-    are posed again from the identity's rest shape plus its build
-    (:func:`sst_core.builds.eval_builds`, one per triplet); the source is unchanged.
-    """
-    import dataclasses
-
-    from sst_core.builds import eval_builds
-
-    triplets = corpus.eval_triplets(FOREIGN_FROM)
-    builds = eval_builds(len(triplets.target))
-    gt = corpus.pose_frames(triplets.target, triplets.motion, triplets.frame, builds)
-    identity = corpus.neutral(triplets.target, builds)
-    posed = np.flatnonzero(triplets.identity_motion >= 0)
-    if len(posed):
-        identity[posed] = corpus.pose_frames(
-            triplets.target[posed], triplets.identity_motion[posed],
-            triplets.identity_frame[posed], [builds[b] for b in posed],
-        )  # fmt: skip
-    return dataclasses.replace(triplets, identity=identity, gt=gt, target_builds=tuple(builds))
-
-
-def _split_rows(methods: dict, split: str) -> dict:
-    """``{method: {"rmse_m", "rmse_centred_m", "ratio_to_val_unseen_identity"}}`` of a split."""
-    rows = {}
-    for name, by_split in methods.items():
-        if split not in by_split:
-            continue
-        m = by_split[split]
-        row = {"rmse_m": m["rmse_m"], "rmse_centred_m": m["rmse_centred_m"]}
-        if RATIO_SPLIT in by_split:
-            row[f"ratio_to_{RATIO_SPLIT}"] = m["rmse_m"] / by_split[RATIO_SPLIT]["rmse_m"]
-        rows[name] = row
-    return rows
-
-
-def build_summary(methods: dict) -> dict:
-    """``val_extreme_build`` per method with its ratio to ``val_unseen_identity``."""
-    return {"from_split": FOREIGN_FROM, "methods": _split_rows(methods, BUILD_SPLIT)}
-
-
-def foreign_summary(methods: dict, meshing) -> dict:
-    """``val_foreign_template`` per method with its ratio to ``val_unseen_identity``.
-
-    Parameters
-    ----------
-    methods : dict
-        :attr:`sst_core.evaluate.Report.methods`.
-    meshing : sst_core.meshing.Meshing
-        The meshing it was measured on, recorded.
-    """
-    import dataclasses
-
-    spec = {**dataclasses.asdict(meshing.spec), "n_vertices": meshing.n_vertices,
-            "n_faces": len(meshing.faces)}  # fmt: skip
-    return {"from_split": FOREIGN_FROM, "meshing": spec,
-            "methods": _split_rows(methods, FOREIGN_SPLIT)}  # fmt: skip
-
-
-def _split_table(rows: dict) -> list:
-    """The markdown table of :func:`_split_rows`, millimetres."""
-    body = []
-    for name, m in rows.items():
-        ratio = m.get(f"ratio_to_{RATIO_SPLIT}")
-        body.append([name, f"{1000 * m['rmse_m']:.1f}", f"{1000 * m['rmse_centred_m']:.1f}",
-                     f"{ratio:.2f}" if ratio is not None else "-"])  # fmt: skip
-    return _table(["method", "RMSE", "centred RMSE", f"/ {RATIO_SPLIT}"], body)
-
-
-def _table(header: list, rows: list) -> list:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
-            *("| " + " | ".join(r) + " |" for r in rows)]  # fmt: skip
-
-
 def render_markdown(external: dict) -> str:
     """The report's section on the external checks, millimetres, % and degrees."""
     lines = ["", "## External checks"]
@@ -498,7 +379,7 @@ def render_markdown(external: dict) -> str:
                           for p, v in tosca["pairs"].items())  # fmt: skip
         lines += ["", f"TOSCA self-transfer (identity pose > source pose: {pairs}); the exact "
                   "answer is the source. Centred RMSE, mm.", ""]  # fmt: skip
-        lines += _table(["method", "mean", "worst (pair)", *people], [
+        lines += markdown_table(["method", "mean", "worst (pair)", *people], [
             [name, f"{1000 * m['rmse_centred_m']:.1f}",
              f"{1000 * m['worst_rmse_centred_m']:.1f} ({m['worst_pair']})",
              *(f"{1000 * m['per_person'][p]:.1f}" for p in people)]
@@ -510,7 +391,7 @@ def render_markdown(external: dict) -> str:
         lines += ["", f"SMPL demo, identity > source ({pairs}): enclosed volume against the "
                   "identity's (mean of |error|, and the worst pair, signed) and mean angle "
                   "of the vertex normals to the source's.", ""]  # fmt: skip
-        lines += _table(["method", "volume error", "worst (pair)", "normal angle"], [
+        lines += markdown_table(["method", "volume error", "worst (pair)", "normal angle"], [
             [name, f"{m['volume_error_pct_mean']:.1f} %",
              f"{m['volume_error_pct_worst']:+.1f} % ({m['worst_pair']})",
              f"{m['normal_angle_deg']:.1f}°"]
@@ -522,10 +403,10 @@ def render_markdown(external: dict) -> str:
         lines += ["", f"{FOREIGN_SPLIT}: {foreign['from_split']} resampled onto the held-out "
                   f"meshing (seed {spec['seed']}, {spec['n_vertices']:,} vertices), mm.",
                   ""]  # fmt: skip
-        lines += _split_table(foreign["methods"])
+        lines += split_table(foreign["methods"])
     builds = external.get(BUILD_SPLIT, {})
     if builds.get("methods"):
         lines += ["", f"{BUILD_SPLIT}: {builds['from_split']} with each identity given a "
                   "held-out build past anny's (sst_core.builds.eval_builds), mm.", ""]  # fmt: skip
-        lines += _split_table(builds["methods"])
+        lines += split_table(builds["methods"])
     return "\n".join(lines) + "\n"

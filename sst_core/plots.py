@@ -118,3 +118,33 @@ def plot_study(runs: dict, png_path, splits=("val_unseen_identity", "val_random_
     with atomic_path(png_path, force=True) as tmp:
         fig.savefig(tmp, format="png", dpi=90)
     plt.close(fig)
+
+
+def plot_splits(methods: dict, splits: list, png_path, force: bool = False) -> Path:
+    """Table 1's ``report.png``: grouped bars per split, RMSE and Hausdorff, millimetres.
+
+    ``methods``: ``{method: {split: {"rmse_m", "hausdorff_m", ...}}}``
+    (:attr:`sst_core.evaluate.Report.methods`), drawn for ``splits`` in that order.
+    """
+    import numpy as np
+
+    plt = _pyplot()
+    names = list(methods)
+    x = np.arange(len(splits))
+    width = 0.8 / max(len(names), 1)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2))
+    for ax, key, title in zip(axes, ("rmse_m", "hausdorff_m"), ("RMSE", "Hausdorff")):
+        for i, name in enumerate(names):
+            values = [1000 * methods[name][s][key] for s in splits]
+            ax.bar(x + (i - (len(names) - 1) / 2) * width, values, width, label=name)
+        ax.set_xticks(x, [s.replace("_", "\n", 1) for s in splits], fontsize=8)
+        ax.set_ylabel(f"{title} (mm)")
+        ax.set_title(f"{title} per split (mean over triplets)")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(png_path, force=force) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+    return Path(png_path)
+

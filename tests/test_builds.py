@@ -8,8 +8,9 @@ from sst_core.batch_source import BatchSource
 from sst_core.body import Identity, get_body
 from sst_core.builds import RANGES, Build, build_offsets, eval_builds, random_build, with_builds
 from sst_core.corpus import Corpus
-from sst_core.external import build_triplets, enclosed_volume
+from sst_core.external import enclosed_volume
 from sst_core.geometry import vertex_normals
+from sst_core.heldout import build_triplets
 from sst_core.meshing import resample
 from sst_core.model import PRESETS, Generator
 from sst_core.train import Trainer

@@ -252,7 +252,7 @@ def test_detail_rmse_is_the_rmse_over_garment_vertices(tiny_corpus):
 
 def test_external_checks_and_the_foreign_template(tiny_corpus, tmp_path, capsys):
     """By default sst-eval adds the two held-out splits; an absent external folder is one line."""
-    from sst_core.external import BUILD_SPLIT, FOREIGN_FROM, FOREIGN_SPLIT, build_triplets
+    from sst_core.heldout import BUILD_SPLIT, FOREIGN_FROM, FOREIGN_SPLIT, build_triplets
     from sst_core.meshing import EVAL_SEED
 
     out = tmp_path / "out"
@@ -276,7 +276,7 @@ def test_external_checks_and_the_foreign_template(tiny_corpus, tmp_path, capsys)
                 m["rmse_m"] / by_split["val_unseen_identity"]["rmse_m"]
             )
     # the copy floor on the foreign template is that of the resampled triplets
-    from sst_core.external import foreign_triplets
+    from sst_core.heldout import foreign_triplets
 
     triplets, meshing = foreign_triplets(Corpus(tiny_corpus))
     assert triplets.pose.shape[1] == meshing.n_vertices != Corpus(tiny_corpus).n_vertices

@@ -16,14 +16,8 @@ from sst_core.cli.common import run
 from sst_core.corpus import SPLITS
 from sst_core.errors import InputError
 from sst_core.evaluate import check_targets, evaluate, parse_method, write_report
-from sst_core.external import (
-    BUILD_SPLIT,
-    FOREIGN_FROM,
-    FOREIGN_SPLIT,
-    default_root,
-    missing,
-    notes,
-)
+from sst_core.external import default_root, missing, notes
+from sst_core.heldout import BUILD_SPLIT, FOREIGN_FROM, FOREIGN_SPLIT
 from sst_core.upaxis import given_up
 
 
