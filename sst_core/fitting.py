@@ -127,31 +127,88 @@ class _Rig:
         # each bone's vertices weighted by the square of their weight: its rigid fit
         self.bone_weights = dense**2  # (V, J)
         self._cut: dict = {}  # rows -> (template, blend shapes, skinning weights): see _rows
+        self._tables: tuple | None = None  # what coefficients reads: _phenotype_tables
 
     def coefficients(self, phenotype: torch.Tensor, local: bool = False) -> torch.Tensor:
         """Blend-shape coefficients of phenotypes ``(B, 6)``.
 
-        The phenotype's alone, or all of them (no local change) with ``local``.
+        The phenotype's alone, or all of them (no local change) with ``local``. The
+        phenotype's are anny's ``phenotype_blendshape_weights`` (each blend shape the
+        product of one interpolation weight per phenotype it varies, then projected),
+        computed here from tables cut once (:meth:`_phenotype_tables`): a fit evaluates
+        them hundreds of times, and anny's general code spends most of its time on small
+        operations. The same values and gradients, to rounding (``tests/test_fitting.py``).
         """
-        from anny.models.phenotype import phenotype_blendshape_weights
-
         model = self.model
         if local:
             b = phenotype.shape[0]
             return model._get_phenotype_blendshape_coefficients(
                 phenotype, torch.zeros(b, self.n_local), torch.zeros(b, 0)
             )
-        # the first part of anny's own computation, without its per-label local changes
-        weights = phenotype_blendshape_weights(
-            phenotype,
-            model.phenotype_labels,
-            model.anchors,
-            model.stacked_phenotype_blend_shapes_mask,
-            extrapolate=model.extrapolate_phenotypes,
-        )
+        if self._tables is None:
+            self._tables = self._phenotype_tables()
+        columns, anchors, counts, lows, highs, pick, order, constant, factors = self._tables
+        value = phenotype[:, columns].T  # (F, B): each interpolated phenotype's values
+        value = torch.where(value < lows, lows, value)  # anny clamps to the anchors' range
+        value = torch.where(value > highs, highs, value)
+        index = torch.searchsorted(anchors, value.contiguous(), side="left")
+        index = torch.minimum(index.clamp(min=1), counts - 1)  # (F, B)
+        lower, upper = anchors.gather(1, index - 1), anchors.gather(1, index)
+        alpha = (value - lower) / (upper - lower)
+        weights = torch.zeros(*value.shape, anchors.shape[1], dtype=value.dtype)
+        weights = weights.scatter(2, (index - 1)[..., None], (1 - alpha)[..., None])
+        weights = weights.scatter(2, index[..., None], alpha[..., None])  # (F, B, N)
+        varying = weights.transpose(0, 1).reshape(len(phenotype), -1)[:, pick]
+        every = torch.cat([varying, constant.expand(len(phenotype), -1)], dim=1)[:, order]
+        every = torch.cat([every, every.new_ones(len(every), 1)], dim=1)  # a factor of 1
+        out = every[:, factors].prod(dim=-1)  # (B, K): one factor per phenotype varied
         if model.phenotype_blendshape_projection is not None:
-            weights = weights @ model.phenotype_blendshape_projection
-        return weights
+            out = out @ model.phenotype_blendshape_projection
+        return out
+
+    def _phenotype_tables(self) -> tuple:
+        """What :meth:`coefficients` reads, cut from anny's phenotype model once.
+
+        The interpolated phenotypes the fit sets (the model's ``phenotype_labels``): their
+        columns, anchors (padded with their last), anchor counts and ranges; where their
+        weights go among anny's variations; the weights of the rest (the defaults, 0.5,
+        and a third for each race), and for each blend shape the variations it is a
+        product of (padded with the column of ones).
+        """
+        from anny.models.phenotype import PHENOTYPE_VARIATIONS, phenotype_blendshape_weights
+
+        model = self.model
+        labels = list(model.phenotype_labels)
+        if model.extrapolate_phenotypes or any(k in labels for k in PHENOTYPE_VARIATIONS["race"]):
+            raise ValueError("the fit's phenotype tables assume clamped phenotypes and no race")
+        varied = [f for f in PHENOTYPE_VARIATIONS if f != "race" and f in labels]
+        width = max(len(PHENOTYPE_VARIATIONS[f]) for f in varied)
+        anchors = torch.stack([torch.cat([model.anchors[f], model.anchors[f][-1:].expand(
+            width - len(model.anchors[f]))]) for f in varied])  # fmt: skip
+        counts = torch.tensor([len(PHENOTYPE_VARIATIONS[f]) for f in varied])[:, None]
+        lows = torch.stack([model.anchors[f][0] for f in varied])[:, None]
+        highs = torch.stack([model.anchors[f][-1] for f in varied])[:, None]
+        slots = [(f, i) for f, keys in PHENOTYPE_VARIATIONS.items() for i in range(len(keys))]
+        pick = [varied.index(f) * width + i for f, i in slots if f in varied]
+        fixed = [j for j, (f, _) in enumerate(slots) if f not in varied]
+        moved = [j for j, (f, _) in enumerate(slots) if f in varied]
+        # the constant weights: anny's own, at the default phenotype, for the rest
+        default = torch.full((1, len(labels)), 0.5)
+        mask = model.stacked_phenotype_blend_shapes_mask
+        one_each = torch.eye(len(slots))  # each variation alone: its weight, read back
+        stacked = phenotype_blendshape_weights(
+            default, labels, model.anchors, one_each, extrapolate=False
+        )  # (1, variations): the weights of the variations at the default phenotype
+        constant = stacked[:, fixed]
+        order = torch.argsort(torch.tensor(moved + fixed))
+        factors = []
+        for row in mask:
+            found = torch.nonzero(row)[:, 0].tolist()
+            factors.append(found + [len(slots)] * (mask.shape[1] - len(found)))
+        factors = torch.tensor(factors)[:, : int(mask.sum(1).max())]
+        columns = torch.tensor([labels.index(f) for f in varied])
+        return (columns, anchors, counts, lows, highs, torch.tensor(pick), order, constant,
+                factors)  # fmt: skip
 
     def rest(self, coefficients: torch.Tensor, rows=None) -> tuple:
         """Rest vertices (of ``rows``) and bone heads, ``(B, R, 3)`` and ``(B, J, 3)``.

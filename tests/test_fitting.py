@@ -244,3 +244,33 @@ def test_the_rig_skins_as_anny_forward_kinematics_does():
     torch.testing.assert_close(
         posed, (want[..., :3, :3] @ rest[..., None])[..., 0] + want[..., :3, 3], atol=2e-6, rtol=0
     )
+
+
+def test_the_rigs_phenotype_coefficients_are_annys():
+    """The fit's blend-shape coefficients: anny's values and gradients, anchors included."""
+    from anny.models.phenotype import phenotype_blendshape_weights
+
+    from sst_core.fitting import _rig
+
+    rig = _rig(TOPO)
+    model = rig.model
+
+    def annys(phenotype):
+        weights = phenotype_blendshape_weights(
+            phenotype, model.phenotype_labels, model.anchors,
+            model.stacked_phenotype_blend_shapes_mask, extrapolate=False,
+        )  # fmt: skip
+        return weights @ model.phenotype_blendshape_projection
+
+    generator = torch.Generator().manual_seed(5)
+    cases = [torch.rand(3, 6, generator=generator), torch.full((1, 6), 0.5),  # 0.5: an anchor
+             torch.tensor([[0.0, 1.0, 0.5, 0.0, 1.0, 0.25]])]  # fmt: skip
+    for phenotype in cases:
+        a = phenotype.clone().requires_grad_(True)
+        b = phenotype.clone().requires_grad_(True)
+        want, got = annys(a), rig.coefficients(b)
+        torch.testing.assert_close(got, want, atol=1e-7, rtol=0)
+        weights = torch.randn(want.shape, generator=generator)
+        (want * weights).sum().backward()
+        (got * weights).sum().backward()
+        torch.testing.assert_close(b.grad, a.grad, atol=1e-6, rtol=1e-6)
