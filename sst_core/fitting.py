@@ -84,6 +84,25 @@ class AnnyFit:
     parameters: tuple = ()  # (phenotype (1, 6), rotvecs (1, J, 3), root (1, 3)): a start
 
 
+@dataclasses.dataclass(frozen=True)
+class _PhenotypeTables:
+    """What :meth:`_Rig.coefficients` reads of anny's phenotype model, cut once.
+
+    ``F`` interpolated phenotypes the fit sets, ``N`` anchors at most, ``S`` variations
+    of anny's, ``K`` phenotype blend shapes.
+    """
+
+    columns: torch.Tensor  # (F,): where each is in the phenotype vector
+    anchors: torch.Tensor  # (F, N): its anchors, padded with the last
+    counts: torch.Tensor  # (F, 1): how many
+    lows: torch.Tensor  # (F, 1): the first anchor
+    highs: torch.Tensor  # (F, 1): the last
+    pick: torch.Tensor  # (S - C,): the varying weights among the (F, N) grid, flattened
+    order: torch.Tensor  # (S,): varying then constant weights -> anny's variations' order
+    constant: torch.Tensor  # (1, C): the weights of the phenotypes the fit does not set
+    factors: torch.Tensor  # (K, M): each blend shape's variations; S is a factor of 1
+
+
 class _Rig:
     """anny's skinning of one topology, as differentiable torch pieces."""
 
@@ -127,7 +146,7 @@ class _Rig:
         # each bone's vertices weighted by the square of their weight: its rigid fit
         self.bone_weights = dense**2  # (V, J)
         self._cut: dict = {}  # rows -> (template, blend shapes, skinning weights): see _rows
-        self._tables: tuple | None = None  # what coefficients reads: _phenotype_tables
+        self._tables: _PhenotypeTables | None = None  # what coefficients reads
 
     def coefficients(self, phenotype: torch.Tensor, local: bool = False) -> torch.Tensor:
         """Blend-shape coefficients of phenotypes ``(B, 6)``.
@@ -147,26 +166,26 @@ class _Rig:
             )
         if self._tables is None:
             self._tables = self._phenotype_tables()
-        columns, anchors, counts, lows, highs, pick, order, constant, factors = self._tables
-        value = phenotype[:, columns].T  # (F, B): each interpolated phenotype's values
-        value = torch.where(value < lows, lows, value)  # anny clamps to the anchors' range
-        value = torch.where(value > highs, highs, value)
-        index = torch.searchsorted(anchors, value.contiguous(), side="left")
-        index = torch.minimum(index.clamp(min=1), counts - 1)  # (F, B)
-        lower, upper = anchors.gather(1, index - 1), anchors.gather(1, index)
+        t = self._tables
+        value = phenotype[:, t.columns].T  # (F, B): each interpolated phenotype's values
+        value = torch.where(value < t.lows, t.lows, value)  # anny clamps to the anchors
+        value = torch.where(value > t.highs, t.highs, value)
+        index = torch.searchsorted(t.anchors, value.contiguous(), side="left")
+        index = torch.minimum(index.clamp(min=1), t.counts - 1)  # (F, B)
+        lower, upper = t.anchors.gather(1, index - 1), t.anchors.gather(1, index)
         alpha = (value - lower) / (upper - lower)
-        weights = torch.zeros(*value.shape, anchors.shape[1], dtype=value.dtype)
+        weights = value.new_zeros(*value.shape, t.anchors.shape[1])
         weights = weights.scatter(2, (index - 1)[..., None], (1 - alpha)[..., None])
         weights = weights.scatter(2, index[..., None], alpha[..., None])  # (F, B, N)
-        varying = weights.transpose(0, 1).reshape(len(phenotype), -1)[:, pick]
-        every = torch.cat([varying, constant.expand(len(phenotype), -1)], dim=1)[:, order]
+        varying = weights.transpose(0, 1).reshape(len(phenotype), -1)[:, t.pick]
+        every = torch.cat([varying, t.constant.expand(len(phenotype), -1)], dim=1)[:, t.order]
         every = torch.cat([every, every.new_ones(len(every), 1)], dim=1)  # a factor of 1
-        out = every[:, factors].prod(dim=-1)  # (B, K): one factor per phenotype varied
+        out = every[:, t.factors].prod(dim=-1)  # (B, K): one factor per phenotype varied
         if model.phenotype_blendshape_projection is not None:
             out = out @ model.phenotype_blendshape_projection
         return out
 
-    def _phenotype_tables(self) -> tuple:
+    def _phenotype_tables(self) -> "_PhenotypeTables":
         """What :meth:`coefficients` reads, cut from anny's phenotype model once.
 
         The interpolated phenotypes the fit sets (the model's ``phenotype_labels``): their
@@ -207,8 +226,8 @@ class _Rig:
             factors.append(found + [len(slots)] * (mask.shape[1] - len(found)))
         factors = torch.tensor(factors)[:, : int(mask.sum(1).max())]
         columns = torch.tensor([labels.index(f) for f in varied])
-        return (columns, anchors, counts, lows, highs, torch.tensor(pick), order, constant,
-                factors)  # fmt: skip
+        return _PhenotypeTables(columns, anchors, counts, lows, highs, torch.tensor(pick), order,
+                                constant, factors)  # fmt: skip
 
     def rest(self, coefficients: torch.Tensor, rows=None) -> tuple:
         """Rest vertices (of ``rows``) and bone heads, ``(B, R, 3)`` and ``(B, J, 3)``.
@@ -310,6 +329,31 @@ def lbfgs(
     optimiser.step(closure)
 
 
+def _centred(points: torch.Tensor, labels: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    """``points (R, 3)`` less the mean of each one's region (``labels (R,)``, ``counts (K, 1)``)."""
+    means = points.new_zeros(len(counts), 3).index_add(0, labels, points) / counts
+    return points - means[labels]
+
+
+def region_error(rest: torch.Tensor, posed: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Mean squared distance, mm^2, of rigid regions from their best rigid fits.
+
+    ``rest`` and ``posed`` ``(R, 3)``: the same vertices, ``labels (R,)`` the region of
+    each (0 to K - 1). Each region of ``rest`` is centred, turned by the rotation that
+    best maps it onto the centred region of ``posed`` (its cross-covariance's special
+    Procrustes, every region in one batched call) and compared; step 1 of the fit
+    (:func:`_fit_phenotype`) minimises this over the build.
+    """
+    counts = torch.bincount(labels).to(rest.dtype)[:, None]  # (K, 1)
+    part, target = _centred(rest, labels, counts), _centred(posed, labels, counts)
+    covariance = part.new_zeros(len(counts), 3, 3).index_add(
+        0, labels, target[:, :, None] * part[:, None, :]
+    )  # (K, 3, 3)
+    rotations = roma.special_procrustes(covariance)[labels]  # (R, 3, 3): rest -> posed
+    moved = (rotations @ part[:, :, None])[..., 0]
+    return (moved - target).pow(2).sum() / len(rest) * 1e6
+
+
 def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, iterations: int) -> torch.Tensor:
     """Step 1: the phenotype ``(1, 6)`` from the rigid regions alone.
 
@@ -319,25 +363,11 @@ def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, iterations: int) -> torch.Tens
     :data:`BUILD_STARTS` fixed random builds, runs :data:`BUILD_PROBE` iterations from
     each, goes on from the :data:`BUILD_KEPT` best and keeps the best it ends at.
     """
-    labels = rig.region_labels  # (R,): each rigid vertex's region
-    counts = torch.bincount(labels).float()[:, None]  # (K, 1)
-
-    def centred(points):  # (R, 3) -> each region's points less its mean
-        means = torch.zeros(len(counts), 3).index_add(0, labels, points) / counts
-        return points - means[labels]
-
-    target = centred(mesh[rig.rigid])
+    target = mesh[rig.rigid]
 
     def loss(value):
         rest, _ = rig.rest(rig.coefficients(value.clamp(0, 1)), rig.rigid)
-        part = centred(rest[0])
-        # every region's rigid fit at once: rest -> posed, from its cross-covariance
-        covariance = torch.zeros(len(counts), 3, 3).index_add(
-            0, labels, target[:, :, None] * part[:, None, :]
-        )
-        rotations = roma.special_procrustes(covariance)[labels]  # (R, 3, 3)
-        moved = (rotations @ part[:, :, None])[..., 0]
-        return (moved - target).pow(2).sum() / len(rig.rigid) * 1e6  # mm^2
+        return region_error(rest[0], target, rig.region_labels)
 
     generator = torch.Generator().manual_seed(BUILD_SEED)  # the same starts for every mesh
     starts = [torch.full((1, len(PHENOTYPE_KEYS)), 0.5)]

@@ -274,3 +274,34 @@ def test_the_rigs_phenotype_coefficients_are_annys():
         (want * weights).sum().backward()
         (got * weights).sum().backward()
         torch.testing.assert_close(b.grad, a.grad, atol=1e-6, rtol=1e-6)
+
+
+def test_region_error_is_each_regions_rigid_fit_one_at_a_time():
+    """The batched Procrustes of every rigid region against a loop over the regions."""
+    from sst_core.fitting import region_error
+
+    generator = torch.Generator().manual_seed(7)
+    labels = torch.tensor([0] * 5 + [1] * 7 + [2] * 4)
+    rest = torch.randn(16, 3, generator=generator, dtype=torch.float64, requires_grad=True)
+    turns = roma.rotvec_to_rotmat(torch.randn(3, 3, generator=generator, dtype=torch.float64))
+    posed = (turns[labels] @ rest.detach()[..., None])[..., 0]
+    posed = posed + 0.05 * torch.randn(16, 3, generator=generator, dtype=torch.float64)
+
+    def by_loop(points):
+        total = 0.0
+        for k in range(3):
+            part = points[labels == k] - points[labels == k].mean(0)
+            target = posed[labels == k] - posed[labels == k].mean(0)
+            rotation = roma.special_procrustes(target.T @ part)
+            total = total + (part @ rotation.T - target).pow(2).sum()
+        return total / len(points) * 1e6
+
+    got, want = region_error(rest, posed, labels), by_loop(rest)
+    torch.testing.assert_close(got, want)
+    assert float(want.detach()) > 1.0  # the noise leaves each region off its rigid fit
+    (grad_got,) = torch.autograd.grad(got, rest)
+    (grad_want,) = torch.autograd.grad(by_loop(rest), rest)
+    torch.testing.assert_close(grad_got, grad_want)
+    # exactly rigid regions fit exactly
+    exact = (turns[labels] @ rest.detach()[..., None])[..., 0] + torch.tensor([0.3, -1.0, 2.0])
+    assert float(region_error(rest.detach(), exact.double(), labels)) < 1e-12
