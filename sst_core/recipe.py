@@ -190,14 +190,18 @@ def run_recipe(
     if corpus is None:
         corpus = out / "corpus"
         build_corpus(corpus, recipe.corpus, progress=progress)
+    configs = {}
     for name, values in recipe.stages:
         config = stage_config({**values, **(overrides or {})}, name, out, corpus, scale)
         config.check()
+        configs[name] = config
         if finished(config):
             continue
         print(f"sst-train: stage {name}", file=sys.stderr, flush=True)
         train(config, resume=True, progress=progress)
-    return export_run(out / recipe.export_stage / "last.pt", out / recipe.export_path)
+    # the de-poser of this run folder, not the one a kept state's configuration names
+    deposer = configs[recipe.export_stage].deposer
+    return export_run(out / recipe.export_stage / "last.pt", out / recipe.export_path, deposer)
 
 
 def export_run(source, target, deposer="", average=(), mirror_average: bool = False) -> Path:

@@ -22,6 +22,7 @@ from sst_core import distributed
 from sst_core.batch_source import BatchSource, posing_bodies
 from sst_core.checkpoint import build_deposer, read_checkpoint, read_deposer, save_checkpoint
 from sst_core.corpus import SPLITS, Corpus, Triplets
+from sst_core.errors import InputError
 from sst_core.generators import build_generator
 from sst_core.losses import discriminator_loss, generator_losses, npt_losses
 from sst_core.metrics import hausdorff_batch, rmse, rmse_canonical
@@ -215,6 +216,9 @@ class Trainer:
         if not path.exists():
             return False
         data = read_checkpoint(path)
+        if "g_opt" not in data:
+            raise InputError(path, "kept without its optimiser (sst-train --keep-state, a "
+                             "finished stage): it cannot train further")  # fmt: skip
         self.generator.load_state_dict(data["generator"])
         self.discriminator.load_state_dict(data["discriminator"])
         self.g_opt.load_state_dict(data["g_opt"])

@@ -111,6 +111,20 @@ def test_the_shipped_recipe_runs_end_to_end_resumably_at_a_tiny_budget(
         here = read_checkpoint(run / stage / "last.pt")["generator"]
         there = read_checkpoint(elsewhere / stage / "last.pt")["generator"]
         assert all(torch.equal(here[k], there[k]) for k in here), stage
+    # a state kept small (every stage finished at its budget) exports from where it lies,
+    # with its own de-poser, and refuses to train further
+    small = tmp_path / "small"
+    keep_state(read_recipe(SHIPPED), run, tmp_path / "kept_small", scale=1e-6)
+    shutil.copytree(tmp_path / "kept_small", small)
+    shutil.rmtree(elsewhere)  # the configurations kept name it: it must not be read
+    again = ["--recipe", str(SHIPPED), "--out", str(small), "--corpus", str(tiny_corpus)]
+    assert main(again + _tiny(3)) == 0
+    exported = load_checkpoint(small / "sst_pretrained.pt")
+    deposer = read_checkpoint(run / "deposer" / "last.pt")["generator"]
+    assert all(torch.equal(v, deposer[k]) for k, v in exported.deposer.state_dict().items())
+    capsys.readouterr()
+    assert main(again + _tiny(4)) == 2
+    assert "kept without its optimiser" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
