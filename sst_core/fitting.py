@@ -113,7 +113,6 @@ class _Rig:
         self.weights = model.vertex_bone_weights.float()  # (V, K)
         self.indices = model.vertex_bone_indices.long()  # (V, K)
         self.n_bones = self.body.n_bones
-        self.chain = (model.kinematic_chain_levels, model.kinematic_chain_indices)
         parents = [0] + [int(p) for p in model.bone_parents[1:]]
         self.parents = torch.tensor(parents)
         # path[c, e] = 1 where bone e (not the root) is on the chain from the root to c, c

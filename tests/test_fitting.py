@@ -237,7 +237,8 @@ def test_the_rig_skins_as_anny_forward_kinematics_does():
     deltas = torch.eye(4).repeat(2, rig.n_bones, 1, 1)
     deltas[..., :3, :3] = rotations
     deltas[:, 0, :3, 3] = root
-    transforms, _ = kinematics.forward_kinematic(rig.chain, bone_poses, deltas, "world-orient")
+    chain = (rig.model.kinematic_chain_levels, rig.model.kinematic_chain_indices)
+    transforms, _ = kinematics.forward_kinematic(chain, bone_poses, deltas, "world-orient")
     weights = rig.dense_weights[rows]
     want = (weights @ transforms.reshape(2, rig.n_bones, 16)).reshape(2, -1, 4, 4)
     torch.testing.assert_close(blend, want, atol=2e-6, rtol=0)
