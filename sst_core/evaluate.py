@@ -38,6 +38,7 @@ from sst_core.external import render_markdown as render_external
 from sst_core.heldout import (
     BUILD_SPLIT,
     FOREIGN_SPLIT,
+    RATIO_SPLIT,
     build_summary,
     build_triplets,
     foreign_summary,
@@ -52,7 +53,6 @@ COPY_FLOOR = "copy_input"
 ARAP = "arap"
 DETAIL_MM = 5.0  # garment offsets above this count as detail
 REPORT_FILES = ("report.md", "report.csv", "report.json", "report.png")
-RATIO_SPLIT = "val_unseen_identity"
 PAPER_RATIOS = {"rmse": 0.71, "hausdorff": 0.66}  # proposed / NPT on unseen data, Table 1
 
 
