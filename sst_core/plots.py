@@ -1,13 +1,16 @@
-"""Figures of training runs: one run's curves, and a recipe study at equal wall time.
+"""Figures of training runs and of Table 1, written as PNGs atomically.
 
-Both read ``log.jsonl`` files (:meth:`sst_core.train.Trainer.log`) and write PNGs
-atomically; matplotlib is imported only when a figure is made.
+One run's curves and a recipe study at equal wall time read ``log.jsonl`` files
+(:meth:`sst_core.train.Trainer.log`); Table 1's bars read a report's methods
+(:func:`plot_splits`). matplotlib is imported only when a figure is made.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+
+import numpy as np
 
 from sst_core.atomic import atomic_path
 
@@ -126,8 +129,6 @@ def plot_splits(methods: dict, splits: list, png_path, force: bool = False) -> P
     ``methods``: ``{method: {split: {"rmse_m", "hausdorff_m", ...}}}``
     (:attr:`sst_core.evaluate.Report.methods`), drawn for ``splits`` in that order.
     """
-    import numpy as np
-
     plt = _pyplot()
     names = list(methods)
     x = np.arange(len(splits))
