@@ -261,7 +261,7 @@ class _Rig:
         return self._cut[key]
 
     def skin(self, coefficients, rotations, root, rows) -> tuple:
-        """Posed vertices of ``rows`` and their blended transforms ``(B, R, 4, 4)``.
+        """Posed vertices of ``rows`` and their blended transforms ``[M | t]``, ``(B, R, 3, 4)``.
 
         ``rotations`` ``(B, J, 3, 3)``: each bone's rotation from rest in world axes;
         ``root`` ``(B, 3)``: the root's head. anny's ``world-orient`` forward kinematics
@@ -282,8 +282,7 @@ class _Rig:
         blend = (weights @ transforms.reshape(b, self.n_bones, 12)).reshape(b, -1, 3, 4)
         # 3x3 by 3 per vertex: products and a sum run faster than a batched matmul
         posed = (blend[..., :3] * rest[..., None, :]).sum(-1) + blend[..., 3]
-        bottom = torch.tensor([0.0, 0.0, 0.0, 1.0]).expand(*blend.shape[:-2], 1, 4)
-        return posed, torch.cat([blend, bottom], dim=-2)
+        return posed, blend
 
 
 @functools.lru_cache(maxsize=3)
@@ -331,7 +330,9 @@ def lbfgs(
 def _centred(points: torch.Tensor, labels: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
     """``points (R, 3)`` less the mean of each one's region (``labels (R,)``, ``counts (K, 1)``)."""
     means = points.new_zeros(len(counts), 3).index_add(0, labels, points) / counts
-    return points - means[labels]
+    # index_select, not means[labels]: its gradient adds in a fixed order (indexing's
+    # accumulates across threads, and the fit would differ from run to run)
+    return points - means.index_select(0, labels)
 
 
 def region_error(rest: torch.Tensor, posed: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
@@ -348,7 +349,7 @@ def region_error(rest: torch.Tensor, posed: torch.Tensor, labels: torch.Tensor) 
     covariance = part.new_zeros(len(counts), 3, 3).index_add(
         0, labels, target[:, :, None] * part[:, None, :]
     )  # (K, 3, 3)
-    rotations = roma.special_procrustes(covariance)[labels]  # (R, 3, 3): rest -> posed
+    rotations = roma.special_procrustes(covariance).index_select(0, labels)  # (R, 3, 3)
     moved = (rotations @ part[:, :, None])[..., 0]
     return (moved - target).pow(2).sum() / len(rest) * 1e6
 
@@ -461,8 +462,9 @@ def fit_anny(
         every = torch.arange(len(given))
         posed, blend = rig.skin(coefficients, roma.rotvec_to_rotmat(rotvecs), root, every)
         rms = float((posed[0] - given).pow(2).sum(-1).mean().sqrt())
-        inverse = torch.linalg.inv(blend[0].double())  # (V, 4, 4)
-        rest = (inverse[:, :3, :3] @ given.double()[:, :, None])[..., 0] + inverse[:, :3, 3]
+        # each vertex's blended transform undone: x = M^-1 (y - t)
+        inverse = torch.linalg.inv(blend[0, :, :, :3].double())  # (V, 3, 3)
+        rest = (inverse @ (given.double() - blend[0, :, :, 3].double())[:, :, None])[..., 0]
         every_coefficient = rig.coefficients(phenotype, local=True)
         bone_poses = rig.model.get_rest_model(every_coefficient)["rest_bone_poses"].float()
         shape = RestShape(rest.float()[None], bone_poses, torch.zeros(1), torch.ones(1))

@@ -241,7 +241,7 @@ def test_the_rig_skins_as_anny_forward_kinematics_does():
     transforms, _ = kinematics.forward_kinematic(chain, bone_poses, deltas, "world-orient")
     weights = rig.dense_weights[rows]
     want = (weights @ transforms.reshape(2, rig.n_bones, 16)).reshape(2, -1, 4, 4)
-    torch.testing.assert_close(blend, want, atol=2e-6, rtol=0)
+    torch.testing.assert_close(blend, want[..., :3, :], atol=2e-6, rtol=0)
     torch.testing.assert_close(
         posed, (want[..., :3, :3] @ rest[..., None])[..., 0] + want[..., :3, 3], atol=2e-6, rtol=0
     )
@@ -306,3 +306,24 @@ def test_region_error_is_each_regions_rigid_fit_one_at_a_time():
     # exactly rigid regions fit exactly
     exact = (turns[labels] @ rest.detach()[..., None])[..., 0] + torch.tensor([0.3, -1.0, 2.0])
     assert float(region_error(rest.detach(), exact.double(), labels)) < 1e-12
+
+
+def test_the_builds_gradient_is_the_same_every_time_on_two_threads():
+    """Step 1's gradient adds in a fixed order, so a fit is the same from run to run."""
+    from sst_core.fitting import _rig, region_error
+
+    rig = _rig(TOPO)
+    target = rig.rest(rig.coefficients(torch.full((1, 6), 0.6)), rig.rigid)[0][0] * 1.02
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        grads = []
+        for _ in range(20):
+            build = torch.full((1, 6), 0.4, requires_grad=True)
+            rest = rig.rest(rig.coefficients(build), rig.rigid)[0][0]
+            region_error(rest, target, rig.region_labels).backward()
+            grads.append(build.grad)
+    finally:
+        torch.set_num_threads(threads)
+    assert grads[0].abs().max() > 0
+    assert all(torch.equal(g, grads[0]) for g in grads)
