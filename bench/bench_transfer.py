@@ -15,7 +15,9 @@ further frame, the total per frame, the peak resident memory of the process, and
 ratio of the per-frame path's total per frame to the sequence path's. ``--accuracy``
 also prints both paths' RMSE against the ground truth; ``--invariance`` instead moves
 and turns the demo's identity and first 6 frames and prints how far the output moves
-beyond the same shift or turn (max over vertices)::
+beyond the same shift or turn (max over vertices); ``--dense`` times, at 49,082 vertices,
+the network on its spread subset (:class:`sst_core.inference.NetworkSubset`, the default)
+against the whole mesh and prints how far apart their outputs are::
 
     OMP_NUM_THREADS=2 python bench/bench_transfer.py --threads 2 [--per-frame-max 8]
 
@@ -122,6 +124,42 @@ def invariance(n_frames: int = 6) -> None:
               flush=True)
 
 
+def dense(n_frames: int = 16, rounds: int = 2) -> None:
+    """At 49,082 vertices: the network on its spread subset against the whole mesh.
+
+    One process, the two alternated ``rounds`` times over the same ``n_frames`` frames
+    (the sequence path); prints each one's cost per frame, the ratio, and how far the
+    subset's output is from the whole network's (RMS and max over vertices).
+    """
+    from sst_core.transfer import deform_world, load_pretrained, prepare_identity, prepare_source
+
+    identity, frames, gt, faces = demo_meshes("49k")
+    frames, gt = frames[:n_frames], gt[:n_frames]
+    model = load_pretrained().eval()
+    with torch.no_grad():
+        prepared = prepare_identity(model, torch.as_tensor(identity)[None], faces)
+        source = prepare_source(model, torch.as_tensor(frames[:1]), prepared)
+        subset = prepared.network
+        print(f"49,082 vertices; the network reads {len(subset.subset):,} of them")
+        times, outs = {"subset": [], "whole": []}, {}
+        for _ in range(rounds):
+            for name, network in (("subset", subset), ("whole", None)):
+                prepared.network = network
+                start = time.perf_counter()
+                outs[name] = np.concatenate([
+                    deform_world(model, torch.as_tensor(frames[t : t + 8]), prepared, source)
+                    .numpy() for t in range(0, n_frames, 8)
+                ])  # fmt: skip
+                times[name].append((time.perf_counter() - start) / n_frames)
+    for name in times:
+        rmse = np.sqrt(((outs[name] - gt) ** 2).sum(-1).mean(-1)).mean() * 1000
+        print(f"{name:<7} {min(times[name]):.3f} s/frame (best of {rounds}), "
+              f"RMSE to the ground truth {rmse:.2f} mm")
+    gap = np.linalg.norm(outs["subset"] - outs["whole"], axis=-1) * 1000
+    print(f"whole / subset: {min(times['whole']) / min(times['subset']):.2f}x; subset against "
+          f"whole: RMS {np.sqrt((gap**2).mean()):.3f} mm, max {gap.max():.3f} mm")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--threads", type=int, default=2)
@@ -132,8 +170,14 @@ def main() -> None:
     p.add_argument("--accuracy", action="store_true", help="print RMSE against the ground truth")
     p.add_argument("--invariance", action="store_true",
                    help="only: the demo moved and turned, the output's change beyond it")
+    p.add_argument("--dense", action="store_true",
+                   help="only: at 49k vertices, the network on its subset against the whole")
     p.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.dense:
+        torch.set_num_threads(args.threads)
+        dense()
+        return
     if args.invariance:
         torch.set_num_threads(args.threads)
         invariance()

@@ -46,6 +46,16 @@ chunk beside the head, its bias folded as the head's is). :func:`fast_deform` th
 assembles its output as :meth:`~sst_core.residual.BaseResidual.deform` does: offsets
 turned by each vertex's rotation, the base, the placement shift and the anchor.
 
+**Dense meshes.** Past :data:`NETWORK_VERTICES` vertices a residual model's network reads
+at most that many, spread evenly over the mesh (:class:`NetworkSubset`), as training reads
+subsets of 512: every per-vertex step is per vertex, and the instance-norm statistics, the
+encoder's mean and the anchor are means over the vertices read. Every other vertex takes
+the correction (output minus base) of its nearest read vertex along the mesh's edges, and
+the model then diffuses the correction over 7 cm
+(:meth:`~sst_core.residual.BaseResidual.smooth_correction`), so the network's cost stops
+growing with the mesh. On the demo split to 49,082 vertices (11,359 read) the output is
+within 0.25 mm RMS of the whole network's (``bench/bench_transfer.py --dense``).
+
 ``torch.compile`` does work on this CPU build (inductor and gcc), but it took 30 s to
 compile one element-wise AdaIN chain, and the fused kernel ran no faster than the same
 chain as the preallocated eager kernels used here; so it is not used.
@@ -53,12 +63,112 @@ chain as the preallocated eager kernels used here; so it is not used.
 
 from __future__ import annotations
 
-import torch
+import dataclasses
 
+import numpy as np
+import scipy.sparse as sp
+import torch
+from scipy.sparse.csgraph import dijkstra
+
+from sst_core.geometry import mesh_edges
 from sst_core.model import Generator
-from sst_core.residual import BaseResidual, input_channels
+from sst_core.residual import BaseResidual, ResidualStyle, input_channels
+from sst_core.topology import faces_digest
 
 CHUNK = 2048  # vertices per chunk: measured best of 1024-4096 (bench/bench_infer.py)
+# a residual model reads at most this many vertices of a mesh (module docstring)
+NETWORK_VERTICES = 16_384
+_SUBSETS = {}  # (faces digest, V, size) -> (subset, nearest): a topology's NetworkSubset
+
+
+def _spread_subset(graph, size: int) -> np.ndarray:
+    """At most ``size`` vertices of a mesh's adjacency ``graph``, spread evenly, ascending.
+
+    Vertices are visited in a fixed random order; each one not yet blocked is taken and
+    blocks every vertex within ``hops`` edges of it (a maximal independent set at one hop:
+    about a quarter of a triangle mesh's vertices, none two adjacent, every other one next
+    to one taken). ``hops`` grows from 1 until at most ``size`` are taken. Spread evenly,
+    they estimate the smoothed correction with half the scatter of as many drawn at random.
+    """
+    n = graph.shape[0]
+    order = np.random.default_rng(0).permutation(n)
+    ind, ptr = graph.indices, graph.indptr
+    hops = 1
+    while True:
+        blocked = np.zeros(n, dtype=bool)
+        taken = []
+        for v in order:
+            if blocked[v]:
+                continue
+            taken.append(v)
+            ring = np.array([v])
+            for _ in range(hops):
+                ring = np.unique(np.concatenate([ind[ptr[u] : ptr[u + 1]] for u in ring]))
+            blocked[ring] = True
+            blocked[v] = True
+        if len(taken) <= size:
+            return np.sort(np.asarray(taken, dtype=np.int64))
+        hops += 1
+
+
+@dataclasses.dataclass
+class NetworkSubset:
+    """The vertices a residual model's network reads of a dense mesh, and its style there.
+
+    Attributes
+    ----------
+    subset : torch.Tensor
+        ``(S,)`` int64, ascending: the vertices read.
+    nearest : torch.Tensor
+        ``(V,)`` int64: for every vertex, the position in ``subset`` of the read vertex
+        fewest edges away (itself where it is read).
+    style : ResidualStyle
+        The identity's style (:meth:`~sst_core.residual.BaseResidual.style`) at ``subset``.
+    """
+
+    subset: torch.Tensor
+    nearest: torch.Tensor
+    style: ResidualStyle
+
+    @classmethod
+    def build(cls, model, faces, n_vertices: int, style, size: int = NETWORK_VERTICES):
+        """The subset for a mesh of ``faces``, or None: not a residual model, or ``V <= size``.
+
+        The subset (:func:`_spread_subset`) is chosen once per topology (cached by its
+        faces) from the faces alone, so a moved or turned mesh reads the same vertices.
+        """
+        if type(model) is not BaseResidual or faces is None or n_vertices <= size:
+            return None
+        faces = np.asarray(faces.cpu() if torch.is_tensor(faces) else faces, dtype=np.int64)
+        key = (faces_digest(faces), n_vertices, size)
+        if key not in _SUBSETS:
+            edges = mesh_edges(faces).numpy()
+            graph = sp.coo_matrix(
+                (np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices,) * 2
+            )
+            graph = (graph + graph.T).tocsr()
+            subset = _spread_subset(graph, size)
+            _, _, sources = dijkstra(
+                graph, directed=False, indices=subset, unweighted=True, min_only=True,
+                return_predecessors=True,
+            )  # fmt: skip
+            sources[sources < 0] = subset[0]  # a vertex on a piece with no read vertex
+            nearest = np.searchsorted(subset, sources)
+            _SUBSETS[key] = (torch.as_tensor(subset), torch.as_tensor(nearest))
+        subset, nearest = _SUBSETS[key]
+        modulations = [
+            tuple(tuple(m.index_select(2, subset) for m in pair) for pair in block)
+            for block in style.modulations
+        ]
+        return cls(subset, nearest, ResidualStyle(modulations, style.code))
+
+    def deform(self, model: BaseResidual, pose_in: torch.Tensor) -> torch.Tensor:
+        """:func:`fast_deform` of the whole meshes ``(B, V, C_in)``, the network on the subset."""
+        c = model.config.in_channels
+        base = pose_in[..., c : c + 3]
+        read = pose_in.index_select(1, self.subset)
+        out = fast_deform(model, read, self.style)
+        return base + (out - read[..., c : c + 3]).index_select(1, self.nearest)
 
 
 def _w(conv: torch.nn.Conv1d) -> torch.Tensor:

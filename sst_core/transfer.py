@@ -35,7 +35,7 @@ import torch
 
 from sst_core.checkpoint import load_checkpoint
 from sst_core.frames import Frame, canonical_inputs, identity_frame, pose_frame
-from sst_core.inference import fast_deform
+from sst_core.inference import NetworkSubset, fast_deform
 from sst_core.model import Generator
 from sst_core.register import template_map
 from sst_core.residual import BaseResidual
@@ -87,6 +87,9 @@ class PreparedIdentity:
         (:mod:`sst_core.symmetry`); None: the plain pass alone.
     twin : np.ndarray or None
         The topology's twin map, with ``mirrored``.
+    network : NetworkSubset or None
+        The vertices the network reads, on a mesh denser than
+        :data:`~sst_core.inference.NETWORK_VERTICES`; None: all of them.
     """
 
     frame: Frame
@@ -95,6 +98,7 @@ class PreparedIdentity:
     faces: torch.Tensor | None
     mirrored: "PreparedIdentity | None" = None
     twin: np.ndarray | None = None
+    network: NetworkSubset | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -133,7 +137,9 @@ def prepare_identity(
         given, neutral = identity, True  # the mirror image is the de-posed one's
     frame = identity_frame(identity)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)
-    prepared = PreparedIdentity(frame, inputs[..., :3], model.style(inputs), faces_t)
+    style = model.style(inputs)
+    network = NetworkSubset.build(model, faces_t, identity.shape[1], style)
+    prepared = PreparedIdentity(frame, inputs[..., :3], style, faces_t, network=network)
     if getattr(model, "mirror_average", False) if mirror is None else mirror:
         twin, n = None, given.shape[1]
         if faces_t is not None:
@@ -254,7 +260,9 @@ def deform_world(
     # the fused path computes exactly the deform of the paper's Generator and of the
     # shipped BaseResidual (tested to 1e-5 m), without autograd; other subclasses that
     # override deform (the absolute-output ablation) take their own
-    if type(model) in (Generator, BaseResidual) and not torch.is_grad_enabled():
+    if prepared.network is not None and not torch.is_grad_enabled():
+        out = prepared.network.deform(model, inputs)  # a dense mesh: the network on a subset
+    elif type(model) in (Generator, BaseResidual) and not torch.is_grad_enabled():
         out = fast_deform(model, inputs, prepared.style)
     else:
         out = model.deform(inputs, prepared.style)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from sst_core import upaxis
 from sst_core.body import PHENOTYPE_KEYS
-from sst_core.cli.common import run
+from sst_core.cli.common import exit_now, run
 from sst_core.demo import DEMO
 from sst_core.io import decide_files_up
 from sst_core.upaxis import given_up
@@ -202,3 +202,8 @@ def _main(argv) -> int:
 def main(argv=None) -> int:
     """Console entry point; returns the exit status."""
     return run(_main, argv, prog=PROG, catch=(NoDisplayError,))
+
+
+def console() -> None:
+    """The ``sst-view`` console script: :func:`main`, then exit without teardown."""
+    exit_now(main())

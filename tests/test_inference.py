@@ -245,3 +245,64 @@ def test_equals_deform_with_neighbourhood_context_channels():
     assert (other - want).abs().max() > 1e-4
     with pytest.raises(ValueError, match=r"\(B, V, 45\)"):
         fast_deform(model, pose[..., :21], style)
+
+
+def grid_faces(n: int) -> torch.Tensor:
+    """Triangles of an ``n`` by ``n`` vertex grid, ``(2 (n-1)^2, 3)``."""
+    i = torch.arange(n * n).reshape(n, n)
+    a, b, c, d = i[:-1, :-1], i[:-1, 1:], i[1:, :-1], i[1:, 1:]
+    return torch.cat([torch.stack([a, b, d], -1), torch.stack([a, d, c], -1)]).reshape(-1, 3)
+
+
+@pytest.mark.parametrize("size, hops", [(900, 1), (60, None)])
+def test_the_spread_subset_is_even_and_as_small_as_asked(size, hops):
+    import numpy as np
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import shortest_path
+
+    from sst_core.geometry import mesh_edges
+    from sst_core.inference import _spread_subset
+
+    n = 30 * 30
+    edges = mesh_edges(grid_faces(30)).numpy()
+    graph = sp.coo_matrix((np.ones(len(edges)), tuple(edges.T)), shape=(n, n))
+    graph = (graph + graph.T).tocsr()
+    subset = _spread_subset(graph, size)
+    assert len(subset) <= size and (np.diff(subset) > 0).all()
+    hop = shortest_path(graph, unweighted=True, indices=subset)  # (S, V)
+    blocked = hop[:, subset][~np.eye(len(subset), dtype=bool)].min() - 1  # the hops it used
+    if hops is not None:
+        assert blocked == hops  # one hop where that is few enough: a maximal independent set
+    assert hop.min(axis=0).max() <= blocked  # every vertex within them of one taken
+    np.testing.assert_array_equal(_spread_subset(graph, size), subset)  # the same every time
+
+
+def test_a_dense_mesh_runs_the_network_on_its_subset():
+    from sst_core.inference import NetworkSubset
+
+    model = perturbed_residual()
+    faces = grid_faces(20)  # 400 vertices
+    pose, identity = residual_inputs(2, 400)
+    with torch.no_grad():
+        style = model.style(identity[:1])
+        assert NetworkSubset.build(model, faces, 400, style, size=400) is None
+        network = NetworkSubset.build(model, faces, 400, style, size=150)
+        assert len(network.subset) <= 150
+        got = network.deform(model, pose)
+        read = network.subset
+        want = fast_deform(model, pose[:, read], NetworkSubset(read, read, network.style).style)
+    base = pose[..., 6:9]
+    correction = (want - base[:, read])[:, network.nearest]
+    torch.testing.assert_close(got, base + correction, atol=1e-12, rtol=0)
+    # read vertices answer for themselves; the style read is the identity's there
+    torch.testing.assert_close(got[:, read], want, atol=1e-12, rtol=0)
+    full = model.style(identity[:1])
+    torch.testing.assert_close(
+        network.style.modulations[0][0][0], full.modulations[0][0][0][..., read]
+    )
+    # every vertex copies the correction of a read vertex beside it
+    assert set(network.nearest.tolist()) == set(range(len(read)))
+    # all of it read: the whole network's answer
+    every = torch.arange(400)
+    whole = NetworkSubset(every, every, style).deform(model, pose)
+    torch.testing.assert_close(whole, fast_deform(model, pose, style), atol=1e-12, rtol=0)

@@ -153,6 +153,26 @@ def test_console_script_has_no_traceback(tiny_example, tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
 
 
+def test_the_console_script_exits_at_once_with_everything_written(
+    tiny_example, tiny_checkpoint, tmp_path
+):
+    """It skips the interpreter's teardown (os._exit): the outputs and messages are whole."""
+    out = tmp_path / "o"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sst_core.cli.transfer", str(tiny_example.identity),
+         str(tiny_example.seq), "-o", str(out), "--checkpoint", str(tiny_checkpoint)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    seq = read_sequence(tiny_example.seq)
+    assert sorted(p.name for p in out.iterdir()) == [p.name for p in seq.paths]
+    expected = transfer(load_checkpoint(tiny_checkpoint), read_mesh(tiny_example.identity).vertices,
+                        seq.vertices)  # fmt: skip
+    written = [trimesh.load(out / p.name, process=False).vertices for p in seq.paths]
+    np.testing.assert_allclose(np.stack(written), expected, atol=1e-4)
+    assert "sst-transfer" in proc.stderr  # the progress bar, flushed before the exit
+
+
 def test_y_up_inputs_give_y_up_outputs(tiny_example, tiny_checkpoint, tmp_path, capsys):
     """With --y-up, outputs come back in the user's own frame, equal to the Z-up run turned."""
     y_ident, y_seq = y_up_copy(tmp_path, tiny_example)

@@ -193,7 +193,7 @@ def test_offscreen_figure_and_video_then_cache(base, tmp_path, sample):
 
 
 def test_subprocess_bad_input(tmp_path):
-    code = "import sys; from sst_viewer.cli import main; sys.exit(main())"
+    code = "from sst_viewer.cli import console; console()"  # the console script
     run = subprocess.run(
         [sys.executable, "-c", code, str(tmp_path / "missing.ply"), str(tmp_path), "--offscreen",
          "--out", str(tmp_path / "f.png")],
@@ -203,6 +203,22 @@ def test_subprocess_bad_input(tmp_path):
     lines = [ln for ln in run.stderr.splitlines() if ln.startswith("sst-view")]
     assert lines and lines[-1].startswith("sst-view: error: ") and "missing.ply" in lines[-1]
     assert "Traceback" not in run.stderr
+
+
+def test_the_console_script_writes_a_whole_figure_and_video(base, tmp_path):
+    """It exits without the interpreter's teardown (os._exit) once they are written."""
+    import imageio.v3 as iio
+
+    fig, video = tmp_path / "f.png", tmp_path / "v.mp4"
+    run = subprocess.run(
+        [sys.executable, "-c", "from sst_viewer.cli import console; console()", *base,
+         "--offscreen", "--out", str(fig), "--frames", "0", "--video", str(video)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    height, width = iio.imread(fig).shape[:2]  # a whole PNG
+    assert f"wrote {fig} ({width}x{height})" in run.stderr  # flushed before the exit
+    assert len(iio.imread(video)) == 6  # every frame encoded, the file closed
 
 
 @pytest.fixture(scope="module")

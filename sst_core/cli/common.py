@@ -1,5 +1,6 @@
 """What every console script shares: known errors become one line and exit status 2."""
 
+import os
 import sys
 
 from sst_core.errors import InputError
@@ -61,3 +62,20 @@ def run(main_fn, argv=None, prog: str = "sst", *, catch: tuple = ()) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+
+
+def exit_now(status: int) -> None:
+    """Exit with ``status`` at once, without the interpreter's teardown.
+
+    With torch, anny and VTK loaded, tearing the interpreter down takes about 1.5 s after
+    the work is done (the modules' objects freed one by one); the console scripts that a
+    user waits on (``sst-view``, ``sst-transfer``) skip it. Everything they write is
+    written and closed before ``main`` returns, and their background threads are daemons
+    that a normal exit would stop too; the standard streams are flushed here.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more to say
+            pass
+    os._exit(status)

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from sst_core import upaxis
-from sst_core.cli.common import run
+from sst_core.cli.common import exit_now, run
 from sst_core.io import decide_files_up
 from sst_core.sequence import transfer_files
 from sst_core.upaxis import given_up
@@ -73,5 +73,10 @@ def main(argv=None) -> int:
     return run(_main, argv, prog="sst-transfer")
 
 
+def console() -> None:
+    """The ``sst-transfer`` console script: :func:`main`, then exit without teardown."""
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()
