@@ -137,14 +137,14 @@ def dense(n_frames: int = 16, rounds: int = 2) -> None:
     frames, gt = frames[:n_frames], gt[:n_frames]
     model = load_pretrained().eval()
     with torch.no_grad():
-        prepared = prepare_identity(model, torch.as_tensor(identity)[None], faces)
-        source = prepare_source(model, torch.as_tensor(frames[:1]), prepared)
-        subset = prepared.network
-        print(f"49,082 vertices; the network reads {len(subset.subset):,} of them")
+        ident = torch.as_tensor(identity)[None]
+        ways = {"subset": prepare_identity(model, ident, faces),
+                "whole": prepare_identity(model, ident, faces, network_vertices=len(identity))}
+        source = prepare_source(model, torch.as_tensor(frames[:1]), ways["subset"])
+        print(f"49,082 vertices; the network reads {len(ways['subset'].network.subset):,} of them")
         times, outs = {"subset": [], "whole": []}, {}
         for _ in range(rounds):
-            for name, network in (("subset", subset), ("whole", None)):
-                prepared.network = network
+            for name, prepared in ways.items():
                 start = time.perf_counter()
                 outs[name] = np.concatenate([
                     deform_world(model, torch.as_tensor(frames[t : t + 8]), prepared, source)

@@ -28,6 +28,10 @@ from sst_core.transfer import deposer_run
 # densities in turn (vertices per vertex of anny's topology), made when first drawn (about
 # 15 s each); the one reserved for evaluation is neither
 MESHING_DENSITIES = (0.3, 0.45, 0.7, 0.9, 1.3, 1.8)
+# the de-poser's network reads at most this many vertices of a training mesh (a spread
+# subset, sst_core.inference.NetworkSubset: about a quarter of anny's 12,272): it de-poses
+# half of every batch's identities and was most of a batch's cost
+DEPOSER_VERTICES = 4096
 
 
 def posing_bodies(triplets: Triplets) -> Triplets:
@@ -221,4 +225,4 @@ class BatchSource:
 
 def _given_deposer(method, generator, *args, **kwargs):
     """``method(*args, **kwargs)`` given the generator's de-poser network as it is now."""
-    return method(*args, learnt=deposer_run(generator), **kwargs)
+    return method(*args, learnt=deposer_run(generator, DEPOSER_VERTICES), **kwargs)

@@ -123,7 +123,8 @@ class NetworkSubset:
         ``(V,)`` int64: for every vertex, the position in ``subset`` of the read vertex
         fewest edges away (itself where it is read).
     style : ResidualStyle
-        The identity's style (:meth:`~sst_core.residual.BaseResidual.style`) at ``subset``.
+        The identity's style (:meth:`~sst_core.residual.BaseResidual.style`) of its
+        vertices at ``subset`` alone.
     """
 
     subset: torch.Tensor
@@ -131,12 +132,16 @@ class NetworkSubset:
     style: ResidualStyle
 
     @classmethod
-    def build(cls, model, faces, n_vertices: int, style, size: int = NETWORK_VERTICES):
+    def build(cls, model, faces, identity_inputs: torch.Tensor, size: int = NETWORK_VERTICES):
         """The subset for a mesh of ``faces``, or None: not a residual model, or ``V <= size``.
 
         The subset (:func:`_spread_subset`) is chosen once per topology (cached by its
         faces) from the faces alone, so a moved or turned mesh reads the same vertices.
+        The identity's style is computed from its canonical inputs ``(B, V, C_in)`` at
+        the subset alone: its modulations there, and its pooled code over those vertices
+        (training pools 512).
         """
+        n_vertices = identity_inputs.shape[1]
         if type(model) is not BaseResidual or faces is None or n_vertices <= size:
             return None
         faces = np.asarray(faces.cpu() if torch.is_tensor(faces) else faces, dtype=np.int64)
@@ -156,11 +161,7 @@ class NetworkSubset:
             nearest = np.searchsorted(subset, sources)
             _SUBSETS[key] = (torch.as_tensor(subset), torch.as_tensor(nearest))
         subset, nearest = _SUBSETS[key]
-        modulations = [
-            tuple(tuple(m.index_select(2, subset) for m in pair) for pair in block)
-            for block in style.modulations
-        ]
-        return cls(subset, nearest, ResidualStyle(modulations, style.code))
+        return cls(subset, nearest, model.style(identity_inputs.index_select(1, subset)))
 
     def deform(self, model: BaseResidual, pose_in: torch.Tensor) -> torch.Tensor:
         """:func:`fast_deform` of the whole meshes ``(B, V, C_in)``, the network on the subset."""

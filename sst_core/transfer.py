@@ -35,7 +35,7 @@ import torch
 
 from sst_core.checkpoint import load_checkpoint
 from sst_core.frames import Frame, canonical_inputs, identity_frame, pose_frame
-from sst_core.inference import NetworkSubset, fast_deform
+from sst_core.inference import NETWORK_VERTICES, NetworkSubset, fast_deform
 from sst_core.model import Generator
 from sst_core.register import template_map
 from sst_core.residual import BaseResidual
@@ -78,8 +78,8 @@ class PreparedIdentity:
         Its canonical frame.
     canonical : torch.Tensor
         Its vertices in that frame, ``(B, V, 3)``.
-    style : list
-        The generator's modulations (``model.style``).
+    style : list or None
+        The generator's modulations (``model.style``); None where ``network`` holds them.
     faces : torch.Tensor or None
         Faces, when the model reads normals.
     mirrored : PreparedIdentity or None
@@ -113,6 +113,7 @@ def prepare_identity(
     neutral: bool = False,
     mirror: bool | None = None,
     fit: bool | None = None,
+    network_vertices: int = NETWORK_VERTICES,
 ) -> PreparedIdentity:
     """Canonical frame and modulations of identities ``(B, V, 3)`` (world coordinates).
 
@@ -126,7 +127,9 @@ def prepare_identity(
     de-posed, so that it is de-posed once; ignored on a topology with no
     twin map (:func:`sst_core.symmetry.topology_mirror_map`) or without faces.
     ``fit``: de-pose a posed identity of anny's topology by fitting anny (None: the
-    model's ``fit_anny``, set from its checkpoint).
+    model's ``fit_anny``, set from its checkpoint). ``network_vertices``: on a mesh of
+    more vertices, a residual model's network reads only a spread subset of them
+    (:class:`~sst_core.inference.NetworkSubset`), its style computed there alone.
     """
     faces_t = _faces_for(model, faces, identity.device)
     given = identity
@@ -137,8 +140,8 @@ def prepare_identity(
         given, neutral = identity, True  # the mirror image is the de-posed one's
     frame = identity_frame(identity)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)
-    style = model.style(inputs)
-    network = NetworkSubset.build(model, faces_t, identity.shape[1], style)
+    network = NetworkSubset.build(model, faces_t, inputs, network_vertices)
+    style = None if network is not None else model.style(inputs)  # else the subset's own
     prepared = PreparedIdentity(frame, inputs[..., :3], style, faces_t, network=network)
     if getattr(model, "mirror_average", False) if mirror is None else mirror:
         twin, n = None, given.shape[1]
@@ -150,18 +153,22 @@ def prepare_identity(
             twin = topology_mirror_map(faces_np, n, reference)
         if twin is not None:
             image = mirror_image(given, twin)
-            prepared.mirrored = prepare_identity(model, image, faces, neutral, False, fit)
+            prepared.mirrored = prepare_identity(
+                model, image, faces, neutral, False, fit, network_vertices
+            )
             prepared.twin = twin
     return prepared
 
 
-def deposer_run(model) -> Callable | None:
+def deposer_run(model, network_vertices: int = NETWORK_VERTICES) -> Callable | None:
     """A model's de-poser network as the function its de-posing steps are given, or None.
 
     ``run(ring (B, V, 3), faces, reference (V, 3)) -> (B, V, 3)``: the de-poser reads each
     ring as its identity (as neutral: it was trained on meshes as
     :meth:`~sst_core.residual.BaseResidual.depose` leaves them) and the reference body as
-    its pose, and answers the rings' builds in the reference's pose.
+    its pose, and answers the rings' builds in the reference's pose. ``network_vertices``:
+    as :func:`prepare_identity`'s (training passes fewer than a mesh has: its batches
+    de-pose half their identities, and the de-poser is their cost).
     """
     deposer = getattr(model, "deposer", None)
     if deposer is None:
@@ -170,7 +177,10 @@ def deposer_run(model) -> Callable | None:
     def run(ring: torch.Tensor, faces, reference) -> torch.Tensor:
         pose = torch.tensor(np.asarray(reference), dtype=ring.dtype, device=ring.device)
         pose = pose[None].expand(len(ring), -1, -1)
-        return deform_world(deposer, pose, prepare_identity(deposer, ring, faces, neutral=True))
+        prepared = prepare_identity(
+            deposer, ring, faces, neutral=True, network_vertices=network_vertices
+        )
+        return deform_world(deposer, pose, prepared)
 
     return run
 
@@ -260,8 +270,8 @@ def deform_world(
     # the fused path computes exactly the deform of the paper's Generator and of the
     # shipped BaseResidual (tested to 1e-5 m), without autograd; other subclasses that
     # override deform (the absolute-output ablation) take their own
-    if prepared.network is not None and not torch.is_grad_enabled():
-        out = prepared.network.deform(model, inputs)  # a dense mesh: the network on a subset
+    if prepared.network is not None:  # a dense mesh: the network on a subset, no gradient
+        out = prepared.network.deform(model, inputs)
     elif type(model) in (Generator, BaseResidual) and not torch.is_grad_enabled():
         out = fast_deform(model, inputs, prepared.style)
     else:

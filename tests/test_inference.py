@@ -284,25 +284,22 @@ def test_a_dense_mesh_runs_the_network_on_its_subset():
     faces = grid_faces(20)  # 400 vertices
     pose, identity = residual_inputs(2, 400)
     with torch.no_grad():
-        style = model.style(identity[:1])
-        assert NetworkSubset.build(model, faces, 400, style, size=400) is None
-        network = NetworkSubset.build(model, faces, 400, style, size=150)
-        assert len(network.subset) <= 150
-        got = network.deform(model, pose)
+        assert NetworkSubset.build(model, faces, identity[:1], size=400) is None
+        network = NetworkSubset.build(model, faces, identity[:1], size=150)
         read = network.subset
-        want = fast_deform(model, pose[:, read], NetworkSubset(read, read, network.style).style)
+        assert len(read) <= 150
+        got = network.deform(model, pose)
+        style = model.style(identity[:1, read])  # the identity's style of the subset alone
+        want = fast_deform(model, pose[:, read], style)
+        full = model.style(identity[:1])
+    torch.testing.assert_close(network.style.code, style.code, atol=1e-12, rtol=0)
     base = pose[..., 6:9]
     correction = (want - base[:, read])[:, network.nearest]
     torch.testing.assert_close(got, base + correction, atol=1e-12, rtol=0)
-    # read vertices answer for themselves; the style read is the identity's there
-    torch.testing.assert_close(got[:, read], want, atol=1e-12, rtol=0)
-    full = model.style(identity[:1])
-    torch.testing.assert_close(
-        network.style.modulations[0][0][0], full.modulations[0][0][0][..., read]
-    )
+    torch.testing.assert_close(got[:, read], want, atol=1e-12, rtol=0)  # read: their own
     # every vertex copies the correction of a read vertex beside it
     assert set(network.nearest.tolist()) == set(range(len(read)))
     # all of it read: the whole network's answer
     every = torch.arange(400)
-    whole = NetworkSubset(every, every, style).deform(model, pose)
-    torch.testing.assert_close(whole, fast_deform(model, pose, style), atol=1e-12, rtol=0)
+    whole = NetworkSubset(every, every, full).deform(model, pose)
+    torch.testing.assert_close(whole, fast_deform(model, pose, full), atol=1e-12, rtol=0)

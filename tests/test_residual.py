@@ -210,7 +210,9 @@ def test_residual_training_saves_loads_and_resumes_exactly(tiny_corpus, tmp_path
     assert torch.isfinite(out).all()
 
 
-def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, tmp_path):
+def test_deposing_task_trains_exports_and_deposes_posed_identities(
+    tiny_corpus, tmp_path, monkeypatch
+):
     deposer_run, transfer_run = tmp_path / "deposer", tmp_path / "transfer"
     trainer = Trainer(_config(tiny_corpus, deposer_run, task="depose", val_every=2))
     batch = trainer.batches.draw(torch.Generator().manual_seed(0))
@@ -259,6 +261,19 @@ def test_deposing_task_trains_exports_and_deposes_posed_identities(tiny_corpus, 
     assert len(list(generator.parameters())) == len(list(alone.parameters()))
     with torch.no_grad():
         torch.testing.assert_close(trainer.batches.depose(posed, corpus.faces), deposed)
+    # a training mesh of more than DEPOSER_VERTICES: the de-poser's network reads a spread
+    # subset of it (the whole mesh above at this size), as deposer_run(model, n) does
+    import sst_core.batch_source as batch_source
+
+    n = corpus.n_vertices // 3
+    monkeypatch.setattr(batch_source, "DEPOSER_VERTICES", n)
+    with torch.no_grad():
+        subset = trainer.batches.depose(posed, corpus.faces)
+        torch.testing.assert_close(
+            subset, model.depose(posed, corpus.faces, learnt=learnt_of(model, n))
+        )
+    assert 1e-6 < float((subset - deposed).abs().max()) < 0.05
+    monkeypatch.undo()
     frozen = {id(p) for p in generator.deposer.parameters()}
     trained = [p for group in trainer.g_opt.param_groups for p in group["params"]]
     assert trained and not any(id(p) in frozen for p in trained)  # no optimiser sees it
