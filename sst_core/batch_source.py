@@ -29,7 +29,7 @@ from sst_core.transfer import deposer_run
 # 15 s each); the one reserved for evaluation is neither
 MESHING_DENSITIES = (0.3, 0.45, 0.7, 0.9, 1.3, 1.8)
 # the de-poser's network reads at most this many vertices of a training mesh (a spread
-# subset, sst_core.inference.NetworkSubset: about a quarter of anny's 12,272): it de-poses
+# subset, sst_core.inference.NetworkSubset: 2,836 of anny's 12,272): it de-poses
 # half of every batch's identities and was most of a batch's cost
 DEPOSER_VERTICES = 4096
 
