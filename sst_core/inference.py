@@ -54,7 +54,7 @@ the correction (output minus base) of its nearest read vertex along the mesh's e
 the model then diffuses the correction over 7 cm
 (:meth:`~sst_core.residual.BaseResidual.smooth_correction`), so the network's cost stops
 growing with the mesh. On the demo split to 49,082 vertices (11,359 read) the output is
-within 0.25 mm RMS of the whole network's (``bench/bench_transfer.py --dense``).
+within 0.26 mm RMS of the whole network's (``bench/bench_transfer.py --dense``).
 
 ``torch.compile`` does work on this CPU build (inductor and gcc), but it took 30 s to
 compile one element-wise AdaIN chain, and the fused kernel ran no faster than the same
