@@ -66,11 +66,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import scipy.sparse as sp
 import torch
 from scipy.sparse.csgraph import dijkstra
 
-from sst_core.geometry import mesh_edges
 from sst_core.model import Generator
 from sst_core.residual import BaseResidual, ResidualStyle, input_channels
 from sst_core.topology import faces_digest
@@ -82,7 +80,10 @@ _SUBSETS = {}  # (faces digest, V, size) -> (subset, nearest): a topology's Netw
 
 
 def _spread_subset(graph, size: int) -> np.ndarray:
-    """At most ``size`` vertices of a mesh's adjacency ``graph``, spread evenly, ascending.
+    """At most ``size`` vertices of a mesh's edge ``graph``, spread evenly, ascending.
+
+    ``graph``: a sparse ``(V, V)`` CSR matrix whose pattern is the mesh's symmetric
+    adjacency (its values are not read).
 
     Vertices are visited in a fixed random order; each one not yet blocked is taken and
     blocks every vertex within ``hops`` edges of it (a maximal independent set at one hop:
@@ -144,20 +145,17 @@ class NetworkSubset:
         n_vertices = identity_inputs.shape[1]
         if type(model) is not BaseResidual or faces is None or n_vertices <= size:
             return None
-        faces = np.asarray(faces.cpu() if torch.is_tensor(faces) else faces, dtype=np.int64)
-        key = (faces_digest(faces), n_vertices, size)
+        faces = torch.as_tensor(faces, dtype=torch.int64)
+        key = (faces_digest(faces.cpu().numpy()), n_vertices, size)
         if key not in _SUBSETS:
-            edges = mesh_edges(faces).numpy()
-            graph = sp.coo_matrix(
-                (np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices,) * 2
-            )
-            graph = (graph + graph.T).tocsr()
+            # the mesh's edges: the pattern of its base's 1-ring mean (factorised for the base)
+            graph = model.transfer_for(faces, n_vertices).neighbour_mean
             subset = _spread_subset(graph, size)
+            # every vertex is within the blocked hops of one read (each piece has one)
             _, _, sources = dijkstra(
                 graph, directed=False, indices=subset, unweighted=True, min_only=True,
                 return_predecessors=True,
             )  # fmt: skip
-            sources[sources < 0] = subset[0]  # a vertex on a piece with no read vertex
             nearest = np.searchsorted(subset, sources)
             _SUBSETS[key] = (torch.as_tensor(subset), torch.as_tensor(nearest))
         subset, nearest = _SUBSETS[key]
