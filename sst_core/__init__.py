@@ -16,7 +16,11 @@ identity's build; the body is prepared once, then each frame costs about the net
 ...                         faces=identity.faces)  # (T, V, 3)       # doctest: +SKIP
 """
 
-from sst_core.checkpoint import load_checkpoint
-from sst_core.transfer import load_pretrained, transfer, transfer_stream
+from sst_core.startup import import_lightly
+
+import_lightly()  # before anny or sst_core.fitting import roma: 2 s less at each start
+
+from sst_core.checkpoint import load_checkpoint  # noqa: E402
+from sst_core.transfer import load_pretrained, transfer, transfer_stream  # noqa: E402
 
 __all__ = ["load_checkpoint", "load_pretrained", "transfer", "transfer_stream"]

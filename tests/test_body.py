@@ -129,3 +129,58 @@ def test_garment_offsets_without_garments_are_zero():
     verts = torch.rand(10, 3)
     out = garment_offsets(verts, torch.rand(10, 3), (), torch.tensor(1.7))
     assert torch.equal(out, torch.zeros_like(verts))
+
+
+def _blend_shape_files(count: int) -> list:
+    from anny.paths import get_anny_root_dir
+
+    targets = get_anny_root_dir() / "data" / "mpfb2" / "targets"
+    files = sorted(targets.rglob("*.target.gz"))
+    assert len(files) > 1000  # anny's macro details, proportions, local changes
+    return files[:: len(files) // count]
+
+
+class _Unchanged:
+    def apply(self, x):
+        return x
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_blend_shapes_read_by_numpy_are_anny_s_bit_for_bit(dtype):
+    from anny.models.full_model import load_blend_shape
+
+    from sst_core.anny_build import read_blend_shape
+
+    for path in _blend_shape_files(12):
+        ours = read_blend_shape(path, 20_000, _Unchanged(), dtype)
+        theirs = load_blend_shape(path, 20_000, _Unchanged(), dtype)
+        assert ours.dtype == theirs.dtype and torch.equal(ours, theirs), path
+
+
+def test_a_blend_shape_file_with_a_bad_line_or_index_is_refused(tmp_path):
+    import gzip
+
+    from sst_core.anny_build import read_blend_shape
+
+    cases = {"short.target.gz": b"0 0.1 0.2 0.3\n1 0.5 0.5\n",
+             "index.target.gz": b"0 0.1 0.2 0.3\n7 0.5 0.5 0.5\n"}  # fmt: skip
+    for name, text in cases.items():
+        with gzip.open(tmp_path / name, "wb") as f:
+            f.write(text)
+        with pytest.raises(ValueError, match=name):
+            read_blend_shape(tmp_path / name, 5, _Unchanged(), torch.float32)
+    with gzip.open(tmp_path / "twice.target.gz", "wb") as f:
+        f.write(b"1 0.1 0.2 0.3\n1 0.5 0.5 0.5\n")
+    shape = read_blend_shape(tmp_path / "twice.target.gz", 3, _Unchanged(), torch.float64)
+    assert shape.tolist() == [[0, 0, 0], [0.5, 0.5, 0.5], [0, 0, 0]]  # the last line, as anny
+
+
+def test_the_faster_reading_is_in_anny_s_place_only_inside_the_with():
+    from anny.models import full_model
+
+    from sst_core.anny_build import faster_blend_shapes, read_blend_shape
+
+    before = full_model.load_blend_shape
+    with faster_blend_shapes():
+        assert full_model.load_blend_shape is read_blend_shape
+    assert full_model.load_blend_shape is before
