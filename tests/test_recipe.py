@@ -52,7 +52,7 @@ def test_the_shipped_recipe_lists_every_stage_each_from_an_earlier_one(tmp_path)
         ), key
     assert shipped["deposer"]["model_config"]["base_rotations"] == configs["deposer"].base_rotations
     half = stage_config(dict(recipe.stages)["finetune"], "finetune", tmp_path, "corpus", 0.5)
-    assert (half.minutes, half.steps) == (35.0, 15000)  # --scale 0.5
+    assert (half.minutes, half.steps) == (75.0, 15000)  # --scale 0.5
 
 
 @pytest.mark.slow
