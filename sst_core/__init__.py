@@ -18,7 +18,7 @@ identity's build; the body is prepared once, then each frame costs about the net
 
 from sst_core.startup import import_lightly
 
-import_lightly()  # before anny or sst_core.fitting import roma: 2 s less at each start
+import_lightly()  # before anny or sst_core.fitting import roma: 1 to 1.7 s less at start
 
 from sst_core.checkpoint import load_checkpoint  # noqa: E402
 from sst_core.transfer import load_pretrained, transfer, transfer_stream  # noqa: E402

@@ -1,9 +1,9 @@
 """What the package does once, as it is imported, so that a command starts in seconds.
 
 Two things in the libraries below import torch's whole compiler stack (``torch._dynamo``,
-``torch.fx``, sympy, FSDP: 2 s of the 10 s an off-screen ``sst-view`` figure takes on a
-2-core machine) for a compiler nothing here runs (``sst_core.inference`` says why the
-network is not compiled):
+``torch.fx``, sympy, FSDP: ``import sst_viewer.cli`` took 4.1-4.9 s with it and 3.1-3.2 s
+without, one thread on a 2-core machine) for a compiler nothing here runs
+(``sst_core.inference`` says why the network is not compiled):
 
 - roma (the rotations library that anny and :mod:`sst_core.fitting` use) wraps two of
   its functions in ``torch._dynamo.disable`` as it is imported;
