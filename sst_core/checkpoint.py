@@ -47,8 +47,13 @@ def save_checkpoint(path, payload: dict) -> Path:
     return atomic_write_bytes(Path(path), buffer.getvalue(), force=True)
 
 
-def read_checkpoint(path) -> dict:
-    """Read a checkpoint dict; a missing or corrupt file is an :class:`InputError`."""
+def read_checkpoint(path, weights: bool = True) -> dict:
+    """Read a checkpoint dict; a missing or corrupt file is an :class:`InputError`.
+
+    A finished recipe stage whose weights no later stage needed is kept as its step and
+    configuration alone (:func:`sst_core.recipe.keep_state`); reading it is an
+    :class:`InputError` too, unless ``weights`` is False (whether the stage finished).
+    """
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "no such checkpoint file")
@@ -58,6 +63,9 @@ def read_checkpoint(path) -> dict:
         raise InputError(path, f"not a readable checkpoint ({type(e).__name__})") from None
     if not isinstance(data, dict) or "generator" not in data or "model_config" not in data:
         raise InputError(path, "not an sst checkpoint (no generator or model_config)")
+    if weights and data.get("weights_kept") is False:
+        raise InputError(path, "a finished stage kept without its weights (sst-train "
+                         "--keep-state): nothing can start from it")  # fmt: skip
     return data
 
 

@@ -9,7 +9,8 @@ later one may start only from an earlier stage's output: ``"stage:NAME"`` in ``i
 interrupted one resumes from its own ``last.pt``. A run that has to go on on another
 machine is carried by :func:`keep_state` (``--keep-state DIR``): every stage's ``last.pt``
 and log, a finished stage's without its optimiser and discriminator (what later stages
-read of it, 2 MB against 6.6); copied back into a run folder, the run goes on::
+read of it, 2 MB against 6.6), one that nothing reads any more as its step alone; copied
+back into a run folder, the run goes on::
 
     corpus = {seed = 0, topology = "notoes"}
     [defaults]
@@ -154,7 +155,7 @@ def finished(config: TrainConfig) -> bool:
     path = Path(config.out) / "last.pt"
     if not path.exists():
         return False
-    data = read_checkpoint(path)
+    data = read_checkpoint(path, weights=False)
     spent = config.minutes and data.get("elapsed_s", 0.0) >= 60.0 * config.minutes
     return int(data["step"]) >= config.steps or bool(spent)
 
@@ -223,6 +224,24 @@ def export_run(source, target, deposer="", average=(), mirror_average: bool = Fa
 
 
 TRAINING_ONLY = ("g_opt", "d_opt", "discriminator")  # what a finished stage's state drops
+PROGRESS = ("method", "model_config", "train_config", "topology", "step", "elapsed_s")
+
+
+def _read_later(recipe: Recipe, configs: dict) -> set:
+    """The stages whose weights something still reads.
+
+    The export, its de-poser, and every stage an unfinished stage starts from or
+    de-poses with.
+    """
+    needed = {recipe.export_stage}
+    for name, values in recipe.stages:
+        for key in FROM_STAGES:
+            value = str(values.get(key, ""))
+            if value.startswith(STAGE_PREFIX) and (
+                not finished(configs[name]) or (name == recipe.export_stage and key == "deposer")
+            ):
+                needed.add(value.removeprefix(STAGE_PREFIX))
+    return needed
 
 
 def keep_state(recipe: Recipe, out, dest, scale: float = 1.0) -> list:
@@ -231,20 +250,32 @@ def keep_state(recipe: Recipe, out, dest, scale: float = 1.0) -> list:
     Each stage's ``last.pt`` and ``log.jsonl`` go to ``dest/<stage>/``. A finished stage
     (:func:`finished`) keeps what later stages and :func:`finished` read (its weights,
     step, time and configuration), not the optimiser and discriminator states only its
-    own further training would need; an unfinished one keeps everything, so that
+    own further training would need; a finished stage that nothing reads any more (the
+    generator once the fine-tune that starts from it has finished) keeps its step, time
+    and configuration only. An unfinished one keeps everything, so that
     ``cp -r dest/* RUN/`` and the recipe's command go on exactly where it stopped.
     """
     out, dest = Path(out), Path(dest)
+    configs = {
+        name: stage_config(values, name, out, out / "corpus", scale)
+        for name, values in recipe.stages
+    }
+    needed = _read_later(recipe, configs)
     written = []
-    for name, values in recipe.stages:
+    for name, _ in recipe.stages:
         source = out / name / "last.pt"
         if not source.exists():
             continue
-        config = stage_config(values, name, out, out / "corpus", scale)
+        config = configs[name]
         target = dest / name / "last.pt"
         target.parent.mkdir(parents=True, exist_ok=True)
         if finished(config):
-            data = {k: v for k, v in read_checkpoint(source).items() if k not in TRAINING_ONLY}
+            data = read_checkpoint(source, weights=False)
+            if name in needed:
+                data = {k: v for k, v in data.items() if k not in TRAINING_ONLY}
+            else:
+                data = {k: data[k] for k in PROGRESS if k in data}
+                data.update(generator={}, weights_kept=False)
             with atomic_path(target, force=True) as part:
                 torch.save(data, part)
         else:

@@ -91,6 +91,12 @@ def test_the_shipped_recipe_runs_end_to_end_resumably_at_a_tiny_budget(
     assert len(slim) == 6 and not {"g_opt", "d_opt", "discriminator"} & deposer.keys()
     assert all(torch.equal(v, read_checkpoint(run / "deposer" / "last.pt")["generator"][k])
                for k, v in deposer["generator"].items())  # fmt: skip
+    # the generator, which only the finished fine-tune started from, keeps no weights
+    dropped = tmp_path / "slim" / "generator" / "last.pt"
+    assert read_checkpoint(dropped, weights=False)["step"] == 2
+    with pytest.raises(InputError, match="kept without its weights"):
+        read_checkpoint(dropped)
+    assert dropped.stat().st_size < 0.1 * (run / "generator" / "last.pt").stat().st_size
     elsewhere = tmp_path / "elsewhere"
     shutil.copytree(kept, elsewhere)
     moved = ["--recipe", str(SHIPPED), "--out", str(elsewhere), "--corpus", str(tiny_corpus)]
