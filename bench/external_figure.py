@@ -1,10 +1,12 @@
 """The README's picture of the SMPL demo: identity | source | the model's output | ARAP's.
 
 Two rows: one pair of the demo (``--pair``, default 13>29) and the model's worst pair by
-volume error over :data:`sst_core.external.SMPL_PAIRS`. Each label gives the enclosed
-volume of the identity and the source, and each output's volume error against the
-identity. Rendered off-screen with the contact sheet's renderer (front-left view, feet on
-the floor, every body at the same scale, :data:`SCALE`). Needs ``shared/external/smpl_demo.npz``.
+volume error over :data:`sst_core.external.SMPL_PAIRS`, the model run as ``sst-transfer``
+runs it (its frames weighted by anny registered to the template, cached). Each label
+gives the enclosed volume of the identity and the source, and each output's volume error
+against the identity. Rendered off-screen with the contact sheet's renderer (front-left
+view, feet on the floor, every body at the same scale, :data:`SCALE`). Needs
+``shared/external/smpl_demo.npz``.
 
 Run::
 
@@ -66,7 +68,8 @@ def main(argv=None) -> int:
     arap = ArapMethod(faces)
 
     def run(i, j):
-        out = {"sst": external.transfer_with(model, mesh[i], mesh[j][None], faces)[0],
+        out = {"sst": external.transfer_with(model, mesh[i], mesh[j][None], faces,
+                                             register=True)[0],
                "ARAP": external.transfer_with(arap, mesh[i], mesh[j][None], faces)[0]}  # fmt: skip
         errors = {k: float(external.volume_error_pct(v, mesh[i], faces)) for k, v in out.items()}
         return out, errors

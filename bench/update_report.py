@@ -26,8 +26,12 @@ from pathlib import Path
 from sst_core.evaluate import Report, write_report
 
 
-def merge(table: dict, runs: list, method: str) -> Report:
-    """Table 1's report with ``method``'s rows (and the external checks) from ``runs``."""
+def merge(table: dict, runs: list, method: str, keep_time: bool = False) -> Report:
+    """Table 1's report with ``method``'s rows (and the external checks) from ``runs``.
+
+    ``keep_time``: keep the table's inference time of ``method`` (a run of a few splits,
+    whose time per frame is not that of the whole table's).
+    """
     digest = table["meta"]["corpus"]["digest"]
     methods = dict(table["methods"])
     rows = dict(methods.get(method, {}))
@@ -42,7 +46,8 @@ def merge(table: dict, runs: list, method: str) -> Report:
         for other, by_split in run["methods"].items():  # splits the table lacks (the new ones)
             if other != method and other in methods:
                 methods[other] = {**by_split, **methods[other]}
-        ms[method] = run["ms_per_frame"][method]
+        if not keep_time:
+            ms[method] = run["ms_per_frame"][method]
         checkpoints[method] = run["meta"]["checkpoints"][method]
         if run.get("external"):
             external = run["external"]
@@ -60,10 +65,12 @@ def main(argv=None) -> int:
     p.add_argument("table", type=Path, help="the folder of Table 1's report (docs/eval)")
     p.add_argument("runs", type=Path, nargs="+", help="report.json files of new sst-eval runs")
     p.add_argument("--method", default="shipped", help="the method whose rows are replaced")
+    p.add_argument("--keep-time", action="store_true",
+                   help="keep the table's time per frame of the method (a run of a few splits)")
     args = p.parse_args(argv)
     table = json.loads((args.table / "report.json").read_text())
     runs = [(str(r), json.loads(r.read_text())) for r in args.runs]
-    report = merge(table, runs, args.method)
+    report = merge(table, runs, args.method, args.keep_time)
     for path in write_report(report, args.table, force=True):
         print(f"wrote {path}")
     return 0

@@ -119,6 +119,7 @@ class BatchSource:
         self._next = None  # the batch drawn ahead, a future
         self._pending = None  # the draw state before it
         self._meshings = {}  # index into MESHING_DENSITIES -> (Meshing, faces, edges)
+        self._weights = {}  # MeshingSpec -> its vertex weights (W,)
 
     def next(self) -> Batch:
         """The next step's batch (and, drawing ahead, the one after it started)."""
@@ -168,12 +169,13 @@ class BatchSource:
         if self.true_rests:
             rest = self.corpus.neutral(triplets.source, triplets.source_builds)
             triplets = dataclasses.replace(triplets, pose_rest=rest.to(triplets.pose.dtype))
-        faces, edges = self.faces, self.edges
+        faces, edges, weights = self.faces, self.edges, None
         if cfg.task != "depose" and cfg.meshing_share and self.rng.random() < cfg.meshing_share:
             meshing, mesh_faces, edges = self.meshing(int(self.rng.integers(cfg.meshings)))
             triplets = on_meshing(triplets, self.corpus.faces, meshing)
             faces = mesh_faces if self.faces is not None else None
-        whole = whole_inputs(triplets, faces, self.base, depose)
+            weights = self._weights[meshing.spec]
+        whole = whole_inputs(triplets, faces, self.base, depose, weights)
         return (whole, edges) if with_edges else whole
 
     def meshing(self, index: int) -> tuple:
@@ -185,6 +187,7 @@ class BatchSource:
             meshing = training_meshing(index + 1, density, self.corpus.config.topology)
             faces = torch.as_tensor(meshing.faces, dtype=torch.int64)
             self._meshings[index] = (meshing, faces, mesh_edges(meshing.faces))
+            self._weights[meshing.spec] = meshing.vertex_weights()  # its canonical frames
         return self._meshings[index]
 
     def deposing(self, triplets: Triplets) -> Triplets:

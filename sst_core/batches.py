@@ -54,23 +54,30 @@ class WholeBatch:
     gt: torch.Tensor  # (B, V, 3)
 
 
-def whole_inputs(triplets: Triplets, faces=None, base=None, depose=None) -> WholeBatch:
+def whole_inputs(
+    triplets: Triplets, faces=None, base=None, depose=None, weights=None
+) -> WholeBatch:
     """The canonical frames, normals, de-posed identities and base of :func:`make_batch`.
 
     Where ``triplets.pose_rest`` is given, the base reads its rotations from it (the
-    poses' own neutral meshes) rather than de-posing the poses.
+    poses' own neutral meshes) rather than de-posing the poses. ``weights`` ``(V,)``:
+    each vertex's count in the canonical frames (:mod:`sst_core.frames`; another
+    meshing of anny, :meth:`sst_core.meshing.Meshing.vertex_weights`), as inference
+    reads that template.
     """
     given = triplets.identity
     posed = torch.as_tensor(triplets.identity_motion >= 0)
     if depose is not None and bool(posed.any()):
         given = given.clone()
         given[posed] = depose(given[posed], faces)
-    id_frame = identity_frame(given)
+    if weights is not None:
+        weights = torch.as_tensor(weights, dtype=given.dtype)
+    id_frame = identity_frame(given, weights)
     identity = canonical_inputs(given, id_frame, faces)
-    frame = pose_frame(triplets.pose, identity[..., :3])
+    frame = pose_frame(triplets.pose, identity[..., :3], weights)
     pose = canonical_inputs(triplets.pose, frame, faces)
     if base is not None and triplets.pose_rest is not None:
-        rest = identity_frame(triplets.pose_rest).to_canonical(triplets.pose_rest)
+        rest = identity_frame(triplets.pose_rest, weights).to_canonical(triplets.pose_rest)
         pose = base(pose, identity[..., :3], faces, rest=rest)
     elif base is not None:
         pose = base(pose, identity[..., :3], faces)

@@ -148,18 +148,21 @@ def for_faces(method, faces):
     return method
 
 
-def transfer_with(method, identity: np.ndarray, frames: np.ndarray, faces) -> np.ndarray:
+def transfer_with(
+    method, identity: np.ndarray, frames: np.ndarray, faces, register: bool = False
+) -> np.ndarray:
     """Run any evaluated method on one identity ``(V, 3)`` and its frames ``(T, V, 3)``.
 
-    A network goes through :func:`sst_core.transfer.transfer`; copying returns the frames;
-    the ARAP fit is made for ``faces``.
+    A network goes through :func:`sst_core.transfer.transfer` (``register``: its canonical
+    frames weighted by a registration of anny to the template, as ``sst-transfer`` does);
+    copying returns the frames; the ARAP fit is made for ``faces``.
     """
     from sst_core.transfer import transfer
 
     if isinstance(method, CopyInput):
         return np.array(frames, dtype=np.float32)
     if isinstance(method, torch.nn.Module):
-        return transfer(method, identity, frames, faces=faces)
+        return transfer(method, identity, frames, faces=faces, register=register)
     method = for_faces(method, np.asarray(faces, np.int64))
     pose = torch.as_tensor(np.asarray(frames, np.float32))  # (T, V, 3)
     ident = torch.as_tensor(np.asarray(identity, np.float32)).expand_as(pose).contiguous()
@@ -200,15 +203,17 @@ def load_npz(path, up: str | None = None) -> tuple:
     return axis.to_z_up(vertices), data["faces"].astype(np.int64), list(data[label]), axis
 
 
-def _timed(method, identity, frames, faces, clock: dict, name: str) -> np.ndarray:
+def _timed(method, identity, frames, faces, clock: dict, name: str, register=False):
     start = time.perf_counter()
-    out = transfer_with(method, identity, frames, faces)
+    out = transfer_with(method, identity, frames, faces, register)
     spent, count = clock.get(name, (0.0, 0))
     clock[name] = (spent + time.perf_counter() - start, count + len(frames))
     return out
 
 
-def tosca_self_transfer(methods: dict, root, up: str | None = None, progress=None) -> dict:
+def tosca_self_transfer(
+    methods: dict, root, up: str | None = None, progress=None, register: bool = False
+) -> dict:
     """Centred RMSE of each method over :data:`TOSCA_PAIRS`; the exact answer is the source.
 
     Parameters
@@ -222,6 +227,10 @@ def tosca_self_transfer(methods: dict, root, up: str | None = None, progress=Non
         ``"y"`` or ``"z"`` for every file; ``None``: decided per file from all its meshes.
     progress : callable, optional
         Called with a short label before each method runs on a person.
+    register : bool
+        Networks read each template's canonical frames with the weights of a
+        registration of anny to it (:func:`transfer_with`); the first identity of a
+        template registers it.
 
     Returns
     -------
@@ -252,7 +261,7 @@ def tosca_self_transfer(methods: dict, root, up: str | None = None, progress=Non
                 progress(f"tosca {person} {name}")
             for p, sources in by_identity.items():
                 frames = vertices[[index[q] for q in sources]]  # (k, V, 3)
-                out = _timed(method, vertices[index[p]], frames, faces, clock, name)
+                out = _timed(method, vertices[index[p]], frames, faces, clock, name, register)
                 for q, err in zip(sources, np.atleast_1d(rmse_centred(out, frames))):
                     per_pair[name][f"{person} {p}>{q}"] = float(err)
     result["methods"] = {}
@@ -275,12 +284,14 @@ def tosca_self_transfer(methods: dict, root, up: str | None = None, progress=Non
     return result
 
 
-def smpl_demo(methods: dict, root, up: str | None = None, progress=None) -> dict:
+def smpl_demo(
+    methods: dict, root, up: str | None = None, progress=None, register: bool = False
+) -> dict:
     """Volume error against the identity and normal angle to the source over :data:`SMPL_PAIRS`.
 
     Parameters
     ----------
-    methods, root, up, progress
+    methods, root, up, progress, register
         As for :func:`tosca_self_transfer`; the file is ``smpl_demo.npz``.
 
     Returns
@@ -312,7 +323,7 @@ def smpl_demo(methods: dict, root, up: str | None = None, progress=None) -> dict
             progress(f"smpl_demo {name}")
         rows = {}
         for i, j in SMPL_PAIRS:
-            out = _timed(method, mesh[i], mesh[j][None], faces, clock, name)[0]  # (V, 3)
+            out = _timed(method, mesh[i], mesh[j][None], faces, clock, name, register)[0]
             rows[f"{i}>{j}"] = {
                 "volume_error_pct": float(volume_error_pct(out, mesh[i], faces)),
                 "normal_angle_deg": float(normal_angle_deg(out, mesh[j], faces)),
@@ -335,7 +346,9 @@ def notes(external: dict) -> list:
     return [n for key in ("tosca", "smpl_demo") for n in external.get(key, {}).get("notes", [])]
 
 
-def run_external(methods: dict, root=None, up: str | None = None, progress=None) -> dict:
+def run_external(
+    methods: dict, root=None, up: str | None = None, progress=None, register: bool = False
+) -> dict:
     """TOSCA self-transfer and the SMPL demo for ``methods`` plus ARAP and copying the source.
 
     Parameters
@@ -344,7 +357,7 @@ def run_external(methods: dict, root=None, up: str | None = None, progress=None)
         ``{name: method}``; :data:`ARAP` and :data:`COPY` are added where absent.
     root : path-like, optional
         The folder of the external files (default :func:`default_root`).
-    up, progress
+    up, progress, register
         As for :func:`tosca_self_transfer`.
 
     Returns
@@ -362,8 +375,8 @@ def run_external(methods: dict, root=None, up: str | None = None, progress=None)
     methods.setdefault(COPY, CopyInput())
     return {
         "root": str(root),
-        "tosca": tosca_self_transfer(methods, root, up, progress),
-        "smpl_demo": smpl_demo(methods, root, up, progress),
+        "tosca": tosca_self_transfer(methods, root, up, progress, register),
+        "smpl_demo": smpl_demo(methods, root, up, progress, register),
     }
 
 

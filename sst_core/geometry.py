@@ -64,3 +64,29 @@ def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     for k in range(3):
         normals.index_add_(1, faces[:, k], face_normal)
     return torch.nn.functional.normalize(normals, dim=-1, eps=1e-12)
+
+
+def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Each vertex's share of the surface, a third of its triangles' areas, ``(V,)`` m^2."""
+    x = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    area = 0.5 * np.linalg.norm(np.cross(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]]), axis=1)
+    out = np.zeros(len(x))
+    np.add.at(out, f.ravel(), np.repeat(area / 3.0, 3))
+    return out
+
+
+def sampling_weights(vertices, faces, reference, reference_faces, face_index, bary) -> np.ndarray:
+    """How many vertices of a reference meshing each vertex of a mesh stands for, ``(V,)``.
+
+    ``vertices``/``faces`` are a mesh of the same surface as ``reference``/
+    ``reference_faces`` (anny's body), each vertex at point ``bary`` ``(V, 3)`` of the
+    reference's face ``face_index`` ``(V,)``. A vertex's weight is its share of the
+    surface times the reference's vertex density there (one over each reference
+    vertex's area, interpolated), so a weighted mean over the mesh is close to the plain
+    mean over the reference's vertices. Normalised to a mean of 1.
+    """
+    density = 1.0 / vertex_areas(reference, reference_faces)  # (A,) per m^2
+    corners = np.asarray(reference_faces, dtype=np.int64)[np.asarray(face_index)]  # (V, 3)
+    weights = vertex_areas(vertices, faces) * np.einsum("vk,vk->v", bary, density[corners])
+    return weights / weights.mean()

@@ -42,7 +42,7 @@ import math
 
 import numpy as np
 
-from sst_core.body import DEFAULT_TOPOLOGY, TOPOLOGIES
+from sst_core.body import DEFAULT_TOPOLOGY, TOPOLOGIES, get_body
 
 MAX_VALENCE = 12
 MIN_COS = 0.2  # a collapse may turn a triangle's normal by at most ~78 degrees
@@ -103,6 +103,23 @@ class Meshing:
     def n_vertices(self) -> int:
         """Vertices of the new meshing ``W``."""
         return len(self.face_index)
+
+    def vertex_weights(self) -> np.ndarray:
+        """How many of anny's vertices each vertex stands for, exactly, ``(W,)``, mean 1.
+
+        :func:`sst_core.geometry.sampling_weights` on anny's reference body: what
+        :meth:`sst_core.register.TemplateMap.vertex_weights` estimates for a template
+        through a registration, here from the meshing's own barycentric coordinates
+        (training's meshing batches read their canonical frames with it).
+        """
+        from sst_core.geometry import sampling_weights
+        from sst_core.topology import anny_topology_reference
+
+        body = get_body(self.spec.topology)
+        reference = anny_topology_reference(self.spec.topology)[1]
+        faces = np.asarray(body.faces, dtype=np.int64)
+        mesh = resample(reference[None], faces, self.face_index, self.weights)[0]
+        return sampling_weights(mesh, self.faces, reference, faces, self.face_index, self.weights)
 
 
 def resample(vertices, source_faces, face_index, weights) -> np.ndarray:

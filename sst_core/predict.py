@@ -26,6 +26,7 @@ def predict(
     sequences: bool = False,
     fit: bool | None = None,
     mirror: bool | None = None,
+    weights=None,
 ) -> tuple:
     """Run a model on triplets (:class:`sst_core.corpus.Triplets`) in batches.
 
@@ -38,7 +39,9 @@ def predict(
     a user's folder is: the body is prepared once (:func:`prepare_source`, from its first
     triplet's frame, the lowest motion and frame number) and every one of its frames reads
     it. False: each frame is de-posed on its own (the per-frame path). ``fit``, ``mirror``:
-    as :func:`prepare_identity` (None: the checkpoint's settings).
+    as :func:`prepare_identity` (None: the checkpoint's settings). ``weights`` ``(V,)``:
+    each vertex's count in the canonical frames, on a template that is not anny's
+    (:func:`sst_core.transfer.template_weights`).
 
     Returns
     -------
@@ -64,7 +67,9 @@ def predict(
             identity = triplets.identity[chunk].to(device)
             start = time.perf_counter()
             if network:
-                prepared = prepare_identity(model, identity, faces, neutral, mirror, fit)
+                prepared = prepare_identity(
+                    model, identity, faces, neutral, mirror, fit, weights=weights
+                )
                 if sequences and source is None:
                     source = prepare_source(model, pose[:1], prepared, fit=fit)
                 out = deform_world(model, pose, prepared, source)

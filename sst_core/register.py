@@ -52,6 +52,7 @@ import torch
 from sst_core.atomic import atomic_path
 from sst_core.body import DEFAULT_TOPOLOGY, PHENOTYPE_KEYS, Identity, get_body
 from sst_core.errors import InputError
+from sst_core.geometry import sampling_weights
 from sst_core.register_fit import (
     FIT_EVERY,
     FIT_ROUNDS,
@@ -168,6 +169,31 @@ class TemplateMap:
         axes = local_frames(frames, self.anny_faces, self.from_face, self.from_bary)  # (T, V, 3, 3)
         out = (base + np.einsum("tvij,vj->tvi", axes, self.from_offset)).astype(np.float32)
         return out[0] if single else out
+
+    def vertex_weights(self, vertices, faces) -> np.ndarray:
+        """How many of anny's vertices each vertex of the template stands for, ``(V,)``.
+
+        A mesh's vertex means (its centroid, its principal axis, the feet's third moment
+        that tells its front, :mod:`sst_core.frames`) follow its sampling, and the
+        network learnt anny's, which is dense at the head, hands and feet: the weights
+        (:func:`sst_core.geometry.sampling_weights`, anny's reference body as the
+        reference) make a weighted mean over the template close to the plain mean over
+        anny's vertices of the same body. Normalised to a mean of 1.
+
+        Parameters
+        ----------
+        vertices : np.ndarray
+            One mesh of the template ``(V, 3)`` (the identity): its areas.
+        faces : np.ndarray
+            The template's triangles ``(F, 3)``.
+        """
+        from sst_core.topology import anny_topology_reference
+
+        mesh = self._check(vertices, self.n_vertices, "vertex_weights")[0][0]
+        reference = anny_topology_reference(self.topology)[1]
+        return sampling_weights(
+            mesh, faces, reference, self.anny_faces, self.from_face, self.from_bary
+        )
 
     def save(self, path) -> pathlib.Path:
         """Write the map to an ``.npz`` file atomically (an existing file is replaced)."""

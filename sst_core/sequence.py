@@ -40,6 +40,7 @@ def transfer_files(
     fit: bool = True,
     per_frame: bool = False,
     via_anny: bool = False,
+    register: bool = True,
 ) -> list:
     """Write one transferred mesh per input frame, under the same file name.
 
@@ -80,6 +81,9 @@ def transfer_files(
     via_anny : bool
         Meshes of another template go through anny's topology
         (:func:`sst_core.transfer.transfer_stream`'s ``via_anny``).
+    register : bool
+        Meshes of another template are read in canonical frames weighted by a
+        registration of anny to the identity (:func:`sst_core.transfer.template_weights`).
 
     Returns
     -------
@@ -103,6 +107,7 @@ def transfer_files(
         outputs = transfer_stream(
             model, ident.vertices, frames, batch_size, device, faces=ident.faces,
             per_frame=per_frame, fit=fit, mirror=True if mirror else None, via_anny=via_anny,
+            register=register,
         )  # fmt: skip
         bar = tqdm(total=len(paths), desc="sst-transfer", unit="frame", disable=not progress)
         try:

@@ -26,6 +26,7 @@ says (the explorer's live preview does).
 from __future__ import annotations
 
 import dataclasses
+import sys
 from importlib import resources
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -90,6 +91,10 @@ class PreparedIdentity:
     network : NetworkSubset or None
         The vertices the network reads, on a mesh denser than
         :data:`~sst_core.inference.NETWORK_VERTICES`; None: all of them.
+    weights : torch.Tensor or None
+        ``(V,)``: each vertex's count in the canonical frames of the identity and of
+        every frame (:mod:`sst_core.frames`; a template that is not anny's,
+        :meth:`~sst_core.register.TemplateMap.vertex_weights`); None: once each.
     """
 
     frame: Frame
@@ -99,6 +104,7 @@ class PreparedIdentity:
     mirrored: "PreparedIdentity | None" = None
     twin: np.ndarray | None = None
     network: NetworkSubset | None = None
+    weights: torch.Tensor | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -114,6 +120,7 @@ def prepare_identity(
     mirror: bool | None = None,
     fit: bool | None = None,
     network_vertices: int = NETWORK_VERTICES,
+    weights=None,
 ) -> PreparedIdentity:
     """Canonical frame and modulations of identities ``(B, V, 3)`` (world coordinates).
 
@@ -130,6 +137,8 @@ def prepare_identity(
     model's ``fit_anny``, set from its checkpoint). ``network_vertices``: on a mesh of
     more vertices, a residual model's network reads only a spread subset of them
     (:class:`~sst_core.inference.NetworkSubset`), its style computed there alone.
+    ``weights`` ``(V,)``: how much each vertex counts in the canonical frames, for a
+    template that is not anny's (:func:`template_weights`); None: once each.
     """
     faces_t = _faces_for(model, faces, identity.device)
     given = identity
@@ -138,11 +147,15 @@ def prepare_identity(
     if getattr(model, "reads_base", False) and not neutral:
         identity = model.depose(identity, faces_t, fit=fit, learnt=deposer_run(model))
         given, neutral = identity, True  # the mirror image is the de-posed one's
-    frame = identity_frame(identity)
+    if weights is not None:
+        weights = torch.as_tensor(np.asarray(weights), dtype=identity.dtype, device=identity.device)
+    frame = identity_frame(identity, weights)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)
     network = NetworkSubset.build(model, faces_t, inputs, network_vertices)
     style = None if network is not None else model.style(inputs)  # else the subset's own
-    prepared = PreparedIdentity(frame, inputs[..., :3], style, faces_t, network=network)
+    prepared = PreparedIdentity(
+        frame, inputs[..., :3], style, faces_t, network=network, weights=weights
+    )
     if getattr(model, "mirror_average", False) if mirror is None else mirror:
         twin, n = None, given.shape[1]
         if faces_t is not None:
@@ -154,7 +167,7 @@ def prepare_identity(
         if twin is not None:
             image = mirror_image(given, twin)
             prepared.mirrored = prepare_identity(
-                model, image, faces, neutral, False, fit, network_vertices
+                model, image, faces, neutral, False, fit, network_vertices, weights
             )
             prepared.twin = twin
     return prepared
@@ -236,7 +249,8 @@ def prepare_source(
     if fit is None:
         fit = getattr(model, "fit_anny", False)
     frames = frames.detach().cpu().double()
-    canonical = identity_frame(frames).to_canonical(frames).numpy()  # (K, V, 3)
+    weights = None if prepared.weights is None else prepared.weights.cpu().double()
+    canonical = identity_frame(frames, weights).to_canonical(frames).numpy()  # (K, V, 3)
     rest = model.source_rest(canonical, prepared.faces, fit=fit, learnt=deposer_run(model))
     source = PreparedSource(rest)
     if prepared.mirrored is not None and source.rest is not None:
@@ -258,7 +272,7 @@ def deform_world(
         raise ValueError(
             f"frames have {pose.shape[1]:,} vertices, the identity {prepared.n_vertices:,}"
         )
-    frame = pose_frame(pose, prepared.canonical)
+    frame = pose_frame(pose, prepared.canonical, prepared.weights)
     inputs = canonical_inputs(pose, frame, prepared.faces)
     if getattr(model, "reads_base", False):
         if source is None:  # each frame de-posed on its own
@@ -317,6 +331,7 @@ def transfer_stream(
     fit: bool | None = None,
     mirror: bool | None = None,
     via_anny: bool = False,
+    register: bool = False,
 ) -> Iterator[np.ndarray]:
     """Yield one ``(V, 3)`` output per ``(V, 3)`` input frame, in order.
 
@@ -356,6 +371,11 @@ def transfer_stream(
         registered once to the identity (:func:`sst_core.register.template_map`, minutes,
         cached per template; the identity must stand in an A or T pose), every mesh is
         resampled onto anny's topology, transferred there, and mapped back.
+    register : bool
+        On a template that is not anny's, register anny to the identity once (the same
+        map as ``via_anny``, cached per template) for the weights that read the meshes'
+        canonical frames as anny's sampling would (:func:`template_weights`); the
+        transfer itself stays on the template. False: every vertex counts once.
     """
     if via_anny:
         yield from _via_anny(model, identity_vertices, frames, faces, batch_size, device,
@@ -369,13 +389,46 @@ def transfer_stream(
     device = _device_of(model, device)
     model = model.to(device).eval()
     identity = torch.as_tensor(np.asarray(identity_vertices, dtype=np.float32), device=device)
-    prepared = prepare_identity(model, identity[None], faces, mirror=mirror, fit=fit)
+    weights = template_weights(identity_vertices, faces) if register else None
+    prepared = prepare_identity(
+        model, identity[None], faces, mirror=mirror, fit=fit, weights=weights
+    )
     source = None  # the moving body, prepared from the first batch (not per_frame)
     for chunk in _batches(frames, batch_size, source_frames):
         pose = torch.as_tensor(np.stack(chunk), device=device)  # (b, V, 3)
         if source is None and not per_frame:
             source = prepare_source(model, pose[:source_frames], prepared, fit=fit)
         yield from deform_world(model, pose, prepared, source).cpu().numpy()
+
+
+def template_weights(identity_vertices, faces) -> np.ndarray | None:
+    """Each vertex's count in the canonical frames, for a template that is not anny's.
+
+    anny is registered to the identity once per template (:func:`sst_core.register.template_map`:
+    a minute or three the first time, then read from the cache) and the weights are the
+    map's :meth:`~sst_core.register.TemplateMap.vertex_weights` ``(V,)``. None on anny's
+    own topologies (the network's sampling: every vertex once), without faces, or where
+    anny does not register to the identity (said in one line on stderr).
+    """
+    from sst_core.errors import InputError
+    from sst_core.topology import anny_reference, faces_digest
+
+    if faces is None:
+        return None
+    identity = np.asarray(identity_vertices, dtype=np.float32)
+    faces = np.asarray(faces, dtype=np.int64)
+    if anny_reference(faces_digest(faces), len(identity)) is not None:
+        return None
+    from sst_core.register import cache_folder, template_digest
+
+    if not (cache_folder() / f"{template_digest(faces, len(identity))}.npz").exists():
+        print(f"sst: registering anny to a template of {len(identity):,} vertices, once "
+              f"(a minute or three; cached in {cache_folder()})", file=sys.stderr)  # fmt: skip
+    try:
+        return template_map(identity, faces).vertex_weights(identity, faces)
+    except InputError as e:
+        print(f"sst: {e}; the meshes' frames count every vertex once", file=sys.stderr)
+        return None
 
 
 def _via_anny(model, identity_vertices, frames, faces, batch_size, device, **options):

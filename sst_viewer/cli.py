@@ -99,6 +99,10 @@ def parser() -> argparse.ArgumentParser:
     upaxis.add_arguments(p)
     p.add_argument("--mirror", action="store_true", help="models average each answer with "
                    "their mirror image's (twice the time; not with --explore)")
+    p.add_argument("--no-register", action="store_true", help="meshes of a template that "
+                   "is not anny's: do not register anny to the identity for the weights that "
+                   "read their canonical frames as anny's sampling would (a minute or three "
+                   "once per template, cached); every vertex then counts once")
     p.add_argument("--no-fit", action="store_true", help="models de-pose a posed identity "
                    "(and, where their base reads fitted poses, each frame) with their learnt "
                    "de-poser instead of fitting anny to it (milliseconds instead of seconds, "
@@ -180,6 +184,8 @@ def _main(argv) -> int:
         methods = [dataclasses.replace(m, mirror=True) for m in methods]
     if args.no_fit:
         methods = [dataclasses.replace(m, fit=False) for m in methods]
+    if args.no_register:
+        methods = [dataclasses.replace(m, register=False) for m in methods]
     methods += [MethodSpec.parse(m, "folder") for m in args.output]
     up = decide_files_up(args.identity, args.seq_dir, given_up(args.y_up, args.z_up))
     if up.note(args.identity):

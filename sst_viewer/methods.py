@@ -39,6 +39,11 @@ class MethodSpec:
         each frame where its base reads fitted poses
         (:attr:`sst_core.residual.BaseResidual.fit_anny`); False (``sst-view --no-fit``):
         the learnt de-poser, faster and less accurate.
+    register : bool
+        For a model on a template that is not anny's: read the meshes' canonical frames
+        with the weights of a registration of anny to the identity (minutes once per
+        template, cached; :func:`sst_core.transfer.template_weights`); False
+        (``sst-view --no-register``): every vertex counts once.
     """
 
     name: str
@@ -46,6 +51,7 @@ class MethodSpec:
     folder: Path | None = None
     mirror: bool = False
     fit: bool = True
+    register: bool = True
 
     @staticmethod
     def parse(text: str, kind: str) -> "MethodSpec":
@@ -69,6 +75,13 @@ class MethodSpec:
         if self.folder is not None:
             return str(self.folder)
         return str(self.checkpoint) if self.checkpoint else "shipped model"
+
+
+def _foreign(faces, n_vertices: int) -> bool:
+    """Whether meshes of ``faces`` are of a template that is not one of anny's."""
+    from sst_core.topology import anny_reference, faces_digest
+
+    return anny_reference(faces_digest(faces), n_vertices) is None
 
 
 def load_model(checkpoint=None):
@@ -96,11 +109,13 @@ def method_track(
         # weights, and every frame reads the moving body prepared from frame 0: other caches
         fingerprint = model.checkpoint.sha256 + (":mirror" if mirror else "")
         fingerprint += ":fit" if fits else ""
+        register = spec.register and _foreign(inputs.faces, inputs.n_vertices)
+        fingerprint += ":register" if register else ""
         fingerprint += ":source " + frame_digest(inputs.poses.take([0])[0])
         cache = FrameCache(cache_dir, inputs.identity, inputs.faces, fingerprint)
         verts = model_frames(model, inputs.identity, inputs.faces, inputs.poses,
                              batch_size=batch_size, cache=cache, name=spec.name,
-                             mirror=mirror, fit=fits)
+                             mirror=mirror, fit=fits, register=register)
         source = f"{spec.source}, step {model.checkpoint.step:,}"
         source += ", mirror average" if spec.mirror else ""
     return MethodTrack.of(spec.name, source, verts, inputs.reference, inputs.faces)

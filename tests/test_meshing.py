@@ -94,3 +94,32 @@ def test_a_meshing_of_anny():
     posed = body.neutral_vertices([Identity("x", {"weight": 0.9})])  # (1, 615, 3)
     points = resample(posed, body.faces, m.face_index, m.weights)  # (1, W, 3)
     assert points.shape == (1, m.n_vertices, 3) and np.isfinite(points).all()
+
+
+@pytest.mark.slow
+def test_vertex_weights_give_the_eval_meshing_anny_s_canonical_frame():
+    """A vertex mean follows the sampling: unweighted, the eval meshing of anny's reference
+    body faces +Y (the feet's third moment changes sign); weighted by how many of anny's
+    vertices each vertex stands for, its frame is anny's own."""
+    import torch
+
+    from sst_core.body import get_body
+    from sst_core.frames import heading, identity_frame
+    from sst_core.topology import anny_topology_reference
+
+    m = meshing.eval_meshing()
+    reference = anny_topology_reference("notoes")[1].astype(np.float64)
+    mesh = resample(reference[None], get_body("notoes").faces, m.face_index, m.weights)
+    w = m.vertex_weights()
+    assert w.shape == (m.n_vertices,) and (w > 0).all() and w.mean() == pytest.approx(1.0)
+
+    def turn(a, b):
+        return abs(np.degrees((float(a) - float(b) + np.pi) % (2 * np.pi) - np.pi))
+
+    anny = heading(torch.as_tensor(reference)[None])[0]
+    mesh = torch.as_tensor(mesh)
+    assert turn(heading(mesh)[0], anny) > 170  # what the weights are for
+    assert turn(heading(mesh, torch.as_tensor(w))[0], anny) < 1
+    centre = identity_frame(mesh, torch.as_tensor(w)).centre[0, 0].numpy()
+    assert np.linalg.norm(centre - reference.mean(0)) < 0.01
+    assert np.linalg.norm(mesh[0].numpy().mean(0) - reference.mean(0)) > 0.1

@@ -284,6 +284,17 @@ def test_from_anny_follows_a_rigid_motion(coarse_registration):
 
 
 @pytest.mark.slow
+def test_vertex_weights_make_the_template_s_means_anny_s(coarse_registration):
+    """Weighted, the coarse mesh's centroid is that of anny's 12,272 vertices of the body."""
+    mapping, vertices, faces, truth = coarse_registration
+    w = mapping.vertex_weights(vertices, faces)
+    assert w.shape == (len(vertices),) and (w > 0).all() and w.mean() == pytest.approx(1.0)
+    weighted = (w[:, None] * vertices).sum(0) / w.sum()
+    plain = vertices.mean(0)
+    assert np.linalg.norm(weighted - truth.mean(0)) < 0.5 * np.linalg.norm(plain - truth.mean(0))
+
+
+@pytest.mark.slow
 def test_save_load_and_cache(coarse_registration, tmp_path, monkeypatch):
     mapping, vertices, faces, _ = coarse_registration
     path = mapping.save(tmp_path / "map.npz")

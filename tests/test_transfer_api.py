@@ -170,3 +170,42 @@ def test_load_checkpoint_on_a_missing_file_raises_input_error(tmp_path):
         load_checkpoint(tmp_path / "nowhere.pt")
     with pytest.raises(InputError):
         load_checkpoint(tmp_path)  # a folder is not a checkpoint file
+
+
+def test_template_weights_register_only_a_template_that_is_not_anny_s(
+    tiny_corpus, meshes, monkeypatch, capsys
+):
+    """anny's own topology counts every vertex once, with no registration; another template
+    is registered once (a cached map) and a refusal is one line, the vertices then once."""
+    import importlib
+
+    api = importlib.import_module("sst_core.transfer")  # the module, not its function
+    faces = Corpus(tiny_corpus).faces
+    identity, _ = meshes
+
+    def refuse(vertices, faces):
+        raise InputError(None, "anny did not register to this mesh (a test)")
+
+    monkeypatch.setattr(api, "template_map", refuse)
+    assert api.template_weights(identity, faces) is None  # anny's notoes_collapse5pc
+    assert capsys.readouterr().err == ""
+    other = np.ascontiguousarray(np.asarray(faces)[:, [0, 2, 1]])  # another template
+    monkeypatch.setenv("SST_CACHE", str(tiny_corpus / "no_cache_here"))
+    assert api.template_weights(identity, other) is None
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "registering anny" in err[0] and "did not register" in err[1]
+
+
+def test_weighted_frames_with_equal_weights_are_the_plain_ones(meshes):
+    from sst_core.frames import identity_frame, pose_frame
+
+    identity, frames = meshes
+    ident, pose = torch.as_tensor(identity)[None].double(), torch.as_tensor(frames).double()
+    ones = torch.full((identity.shape[0],), 3.0, dtype=torch.float64)
+    plain, weighted = identity_frame(ident), identity_frame(ident, ones)
+    torch.testing.assert_close(weighted.rotation, plain.rotation)
+    torch.testing.assert_close(weighted.centre, plain.centre)
+    canonical = plain.to_canonical(ident)
+    a, b = pose_frame(pose, canonical), pose_frame(pose, canonical, ones)
+    torch.testing.assert_close(b.rotation, a.rotation)
+    torch.testing.assert_close(b.centre, a.centre)

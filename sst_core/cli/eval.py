@@ -65,6 +65,13 @@ def parser() -> argparse.ArgumentParser:
         "each pose) with the learnt de-poser instead of fitting anny to it (milliseconds "
         "instead of seconds; less accurate)",
     )
+    p.add_argument(
+        "--no-register",
+        action="store_true",
+        help=f"run the networks on the external meshes and on {FOREIGN_SPLIT} with every "
+        "vertex counted once in their canonical frames, instead of the weights of a "
+        "registration of anny to each template (a minute or three once per template, cached)",
+    )
     return p
 
 
@@ -95,7 +102,7 @@ def _main(argv) -> int:
         args.corpus, checkpoints, copy_floor=args.copy_floor, splits=args.splits,
         batch_size=args.batch, device=args.device, arap=args.arap, budget=budget,
         mirror=args.mirror, fit=not args.no_fit, external=external,
-        up=given_up(args.y_up, args.z_up),
+        up=given_up(args.y_up, args.z_up), register=not args.no_register,
     )  # fmt: skip
     for note in notes(report.external or {}):
         print(f"sst-eval: {note}", file=sys.stderr)

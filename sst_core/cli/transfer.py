@@ -48,6 +48,14 @@ def parser() -> argparse.ArgumentParser:
         "cached per template; the identity must stand in an A or T pose), transfer on anny's "
         "topology and map back",
     )
+    p.add_argument(
+        "--no-register",
+        action="store_true",
+        help="meshes of a template that is not anny's: do not register anny to the identity "
+        "for the weights that read their canonical frames as anny's sampling would (a minute "
+        "or three once per template, cached); every vertex then counts once, and a template "
+        "sampled unlike anny may be read facing the wrong way",
+    )
     return p
 
 
@@ -62,7 +70,7 @@ def _main(argv) -> int:
         args.identity, args.seq_dir, args.out, checkpoint=args.checkpoint,
         batch_size=args.batch, device=args.device, force=args.force, up=up.axis,
         mirror=args.mirror, fit=not args.no_fit, per_frame=args.per_frame,
-        via_anny=args.via_anny,
+        via_anny=args.via_anny, register=not args.no_register,
     )  # fmt: skip
     print(f"wrote {len(written)} frames to {args.out}")
     return 0

@@ -61,6 +61,7 @@ def model_frames(
     neutral: bool = False,
     mirror: bool | None = None,
     fit: bool | None = None,
+    register: bool = False,
 ) -> LazyFrames:
     """A model's output per input frame, from the disk cache where it was computed before.
 
@@ -70,10 +71,13 @@ def model_frames(
     each finished frame is written to ``cache`` at once. ``neutral``: the identity is
     known to be in the neutral pose; ``mirror``: average with the mirror images' answers;
     ``fit``: fit anny to a posed identity and to the moving body (None for both: as the
-    model's checkpoint says; :func:`sst_core.transfer.prepare_identity`). A ``cache``
-    must be one of the same ``mirror``, ``fit`` and frame 0 (its fingerprint says so).
+    model's checkpoint says; :func:`sst_core.transfer.prepare_identity`); ``register``:
+    on a template that is not anny's, read the canonical frames with the weights of a
+    registration of anny to the identity (:func:`sst_core.transfer.template_weights`). A
+    ``cache`` must be one of the same ``mirror``, ``fit``, ``register`` and frame 0 (its
+    fingerprint says so).
     """
-    from sst_core.transfer import deform_world, prepare_identity, prepare_source
+    from sst_core.transfer import deform_world, prepare_identity, prepare_source, template_weights
 
     prepared = []  # filled on first use, under the LazyFrames lock
 
@@ -91,7 +95,9 @@ def model_frames(
         if todo and not prepared:
             model.eval()
             ident = torch.from_numpy(np.ascontiguousarray(identity, dtype=np.float32))[None]
-            ident = prepare_identity(model, ident, faces, neutral=neutral, mirror=mirror, fit=fit)
+            weights = template_weights(identity, faces) if register else None
+            ident = prepare_identity(model, ident, faces, neutral=neutral, mirror=mirror, fit=fit,
+                                     weights=weights)  # fmt: skip
             first = torch.from_numpy(np.ascontiguousarray(poses.take([0])))  # (1, V, 3)
             prepared.extend([ident, prepare_source(model, first, ident, fit=fit)])
         for start in range(0, len(todo), batch_size):
