@@ -48,7 +48,7 @@ from sst_core.metrics import hausdorff_batch, masked_rmse, pmd, rmse, rmse_centr
 from sst_core.model import count_parameters
 from sst_core.plots import plot_splits
 from sst_core.predict import predict
-from sst_core.transfer import template_weights
+from sst_core.transfer import foreign_template
 
 COPY_FLOOR = "copy_input"
 ARAP = "arap"
@@ -293,7 +293,7 @@ def evaluate(
     register : bool
         Networks read the meshes of a template that is not anny's (the external files,
         ``val_foreign_template``) in canonical frames weighted by a registration of anny
-        to the template (:func:`sst_core.transfer.template_weights`, once per template,
+        to the template (:func:`sst_core.transfer.foreign_template`, once per template,
         cached), as ``sst-transfer`` does; False: every vertex counts once.
 
     Returns
@@ -316,7 +316,7 @@ def evaluate(
         data[FOREIGN_SPLIT], meshing = foreign_triplets(corpus)
         faces[FOREIGN_SPLIT] = meshing.faces
         data[BUILD_SPLIT], faces[BUILD_SPLIT] = build_triplets(corpus), corpus.faces
-    weights = {}  # split -> the template's vertex weights, registered on first use
+    templates = {}  # split -> anny registered to its template, on first use
     methods, ms_per_frame = {}, {}
     runs = sum(len(v) for v in models.values())
     bar = tqdm(total=runs * len(data), desc="sst-eval", disable=not progress)
@@ -327,11 +327,11 @@ def evaluate(
             for split, triplets in data.items():
                 bar.set_postfix_str(f"{name}/{split}")
                 method = for_faces(model, faces[split])
-                if register and isinstance(method, torch.nn.Module) and split not in weights:
-                    weights[split] = template_weights(triplets.identity[0].numpy(), faces[split])
+                if register and isinstance(method, torch.nn.Module) and split not in templates:
+                    templates[split] = foreign_template(triplets.identity[0].numpy(), faces[split])
                 pred, spent = predict(method, triplets, batch_size, device, faces[split],
                                       sequences=True, fit=fit, mirror=True if mirror else None,
-                                      weights=weights.get(split))  # fmt: skip
+                                      template=templates.get(split))  # fmt: skip
                 by_split[split] = split_metrics(pred, triplets.gt)
                 if split == "detail":
                     by_split[split].update(detail_metrics(pred, triplets, corpus))

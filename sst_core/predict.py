@@ -26,7 +26,7 @@ def predict(
     sequences: bool = False,
     fit: bool | None = None,
     mirror: bool | None = None,
-    weights=None,
+    template=None,
 ) -> tuple:
     """Run a model on triplets (:class:`sst_core.corpus.Triplets`) in batches.
 
@@ -39,9 +39,9 @@ def predict(
     a user's folder is: the body is prepared once (:func:`prepare_source`, from its first
     triplet's frame, the lowest motion and frame number) and every one of its frames reads
     it. False: each frame is de-posed on its own (the per-frame path). ``fit``, ``mirror``:
-    as :func:`prepare_identity` (None: the checkpoint's settings). ``weights`` ``(V,)``:
-    each vertex's count in the canonical frames, on a template that is not anny's
-    (:func:`sst_core.transfer.template_weights`).
+    as :func:`prepare_identity` (None: the checkpoint's settings). ``template``: anny
+    registered to the triplets' template where it is not anny's
+    (:func:`sst_core.transfer.foreign_template`).
 
     Returns
     -------
@@ -68,7 +68,7 @@ def predict(
             start = time.perf_counter()
             if network:
                 prepared = prepare_identity(
-                    model, identity, faces, neutral, mirror, fit, weights=weights
+                    model, identity, faces, neutral, mirror, fit, template=template
                 )
                 if sequences and source is None:
                     source = prepare_source(model, pose[:1], prepared, fit=fit)

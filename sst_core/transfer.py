@@ -38,7 +38,7 @@ from sst_core.checkpoint import load_checkpoint
 from sst_core.frames import Frame, canonical_inputs, identity_frame, pose_frame
 from sst_core.inference import NETWORK_VERTICES, NetworkSubset, fast_deform
 from sst_core.model import Generator
-from sst_core.register import template_map
+from sst_core.register import TemplateMap, template_map
 from sst_core.residual import BaseResidual
 from sst_core.symmetry import mirror as mirror_image
 from sst_core.symmetry import topology_mirror_map
@@ -95,6 +95,11 @@ class PreparedIdentity:
         ``(V,)``: each vertex's count in the canonical frames of the identity and of
         every frame (:mod:`sst_core.frames`; a template that is not anny's,
         :meth:`~sst_core.register.TemplateMap.vertex_weights`); None: once each.
+    template : TemplateMap or None
+        anny registered to a template that is not anny's (:func:`foreign_template`).
+    deposed : bool
+        With ``template``: the identity was de-posed by anny fitted through it, so the
+        moving body may be too (:func:`prepare_source`).
     """
 
     frame: Frame
@@ -105,6 +110,8 @@ class PreparedIdentity:
     twin: np.ndarray | None = None
     network: NetworkSubset | None = None
     weights: torch.Tensor | None = None
+    template: TemplateMap | None = None
+    deposed: bool = False
 
     @property
     def n_vertices(self) -> int:
@@ -120,7 +127,7 @@ def prepare_identity(
     mirror: bool | None = None,
     fit: bool | None = None,
     network_vertices: int = NETWORK_VERTICES,
-    weights=None,
+    template: TemplateMap | None = None,
 ) -> PreparedIdentity:
     """Canonical frame and modulations of identities ``(B, V, 3)`` (world coordinates).
 
@@ -137,25 +144,38 @@ def prepare_identity(
     model's ``fit_anny``, set from its checkpoint). ``network_vertices``: on a mesh of
     more vertices, a residual model's network reads only a spread subset of them
     (:class:`~sst_core.inference.NetworkSubset`), its style computed there alone.
-    ``weights`` ``(V,)``: how much each vertex counts in the canonical frames, for a
-    template that is not anny's (:func:`template_weights`); None: once each.
+    ``template``: anny registered to the identity's template where it is not anny's
+    (:func:`foreign_template`): each vertex then counts in the canonical frames as the
+    anny vertices it stands for, and with ``fit`` a posed identity is de-posed by anny
+    fitted to it through the map (:func:`through_map`).
     """
     faces_t = _faces_for(model, faces, identity.device)
     given = identity
     if fit is None:
         fit = getattr(model, "fit_anny", False)
+    weights, deposed = None, False
+    if template is not None:
+        faces_np = np.asarray(faces, dtype=np.int64)
+        first = identity[0].detach().cpu().numpy()
+        weights = torch.as_tensor(
+            template.vertex_weights(first, faces_np), dtype=identity.dtype, device=identity.device
+        )
+        if getattr(model, "reads_base", False) and fit and not neutral:
+            neutrals = through_map(template, identity.detach().cpu().numpy(), faces_np)
+            if neutrals is not None:
+                identity = torch.as_tensor(neutrals, dtype=identity.dtype, device=identity.device)
+                given, neutral, deposed = identity, True, True
     if getattr(model, "reads_base", False) and not neutral:
         identity = model.depose(identity, faces_t, fit=fit, learnt=deposer_run(model))
         given, neutral = identity, True  # the mirror image is the de-posed one's
-    if weights is not None:
-        weights = torch.as_tensor(np.asarray(weights), dtype=identity.dtype, device=identity.device)
     frame = identity_frame(identity, weights)
     inputs = canonical_inputs(identity, frame, faces_t)  # (B, V, C_in)
     network = NetworkSubset.build(model, faces_t, inputs, network_vertices)
     style = None if network is not None else model.style(inputs)  # else the subset's own
     prepared = PreparedIdentity(
-        frame, inputs[..., :3], style, faces_t, network=network, weights=weights
-    )
+        frame, inputs[..., :3], style, faces_t, network=network, weights=weights,
+        template=template, deposed=deposed,
+    )  # fmt: skip
     if getattr(model, "mirror_average", False) if mirror is None else mirror:
         twin, n = None, given.shape[1]
         if faces_t is not None:
@@ -167,7 +187,7 @@ def prepare_identity(
         if twin is not None:
             image = mirror_image(given, twin)
             prepared.mirrored = prepare_identity(
-                model, image, faces, neutral, False, fit, network_vertices, weights
+                model, image, faces, neutral, False, fit, network_vertices, template
             )
             prepared.twin = twin
     return prepared
@@ -241,8 +261,9 @@ def prepare_source(
         The identity, prepared (:func:`prepare_identity`): its faces and mirror image.
     fit : bool, optional
         Fit anny to the frames where the model's base reads fitted poses and the topology
-        is one of anny's (seconds, once); False: the learnt de-poser. None: the model's
-        ``fit_anny``.
+        is one of anny's (seconds, once), or, on a template registered to anny whose
+        identity was de-posed through the map, through that map (:func:`through_map`);
+        False: the learnt de-poser. None: the model's ``fit_anny``.
     """
     if not getattr(model, "reads_base", False) or model.config.base_rotations == "identity":
         return PreparedSource(None)
@@ -252,6 +273,12 @@ def prepare_source(
     weights = None if prepared.weights is None else prepared.weights.cpu().double()
     canonical = identity_frame(frames, weights).to_canonical(frames).numpy()  # (K, V, 3)
     rest = model.source_rest(canonical, prepared.faces, fit=fit, learnt=deposer_run(model))
+    if rest is None and prepared.deposed and fit:  # a foreign template, through its map
+        faces = prepared.faces.cpu().numpy()
+        neutrals = through_map(prepared.template, frames.numpy(), faces, every=False)
+        if neutrals is not None:
+            mean = torch.as_tensor(neutrals, dtype=torch.float64).mean(dim=0, keepdim=True)
+            rest = identity_frame(mean, weights).to_canonical(mean)[0].numpy()
     source = PreparedSource(rest)
     if prepared.mirrored is not None and source.rest is not None:
         image = mirror_image(torch.as_tensor(source.rest)[None], prepared.twin)  # (1, V, 3)
@@ -373,9 +400,11 @@ def transfer_stream(
         resampled onto anny's topology, transferred there, and mapped back.
     register : bool
         On a template that is not anny's, register anny to the identity once (the same
-        map as ``via_anny``, cached per template) for the weights that read the meshes'
-        canonical frames as anny's sampling would (:func:`template_weights`); the
-        transfer itself stays on the template. False: every vertex counts once.
+        map as ``via_anny``, cached per template, :func:`foreign_template`): every vertex
+        then counts in the canonical frames as the anny vertices it stands for, and with
+        ``fit`` the identity and the moving body are de-posed by anny fitted through the
+        map where it fits; the transfer itself stays on the template. False: every vertex
+        counts once, and the base reads the identity's rotations.
     """
     if via_anny:
         yield from _via_anny(model, identity_vertices, frames, faces, batch_size, device,
@@ -389,9 +418,9 @@ def transfer_stream(
     device = _device_of(model, device)
     model = model.to(device).eval()
     identity = torch.as_tensor(np.asarray(identity_vertices, dtype=np.float32), device=device)
-    weights = template_weights(identity_vertices, faces) if register else None
+    template = foreign_template(identity_vertices, faces) if register else None
     prepared = prepare_identity(
-        model, identity[None], faces, mirror=mirror, fit=fit, weights=weights
+        model, identity[None], faces, mirror=mirror, fit=fit, template=template
     )
     source = None  # the moving body, prepared from the first batch (not per_frame)
     for chunk in _batches(frames, batch_size, source_frames):
@@ -401,16 +430,16 @@ def transfer_stream(
         yield from deform_world(model, pose, prepared, source).cpu().numpy()
 
 
-def template_weights(identity_vertices, faces) -> np.ndarray | None:
-    """Each vertex's count in the canonical frames, for a template that is not anny's.
+def foreign_template(identity_vertices, faces) -> TemplateMap | None:
+    """The registration of anny to the identity's template, where it is not anny's.
 
-    anny is registered to the identity once per template (:func:`sst_core.register.template_map`:
-    a minute or three the first time, then read from the cache) and the weights are the
-    map's :meth:`~sst_core.register.TemplateMap.vertex_weights` ``(V,)``. None on anny's
-    own topologies (the network's sampling: every vertex once), without faces, or where
-    anny does not register to the identity (said in one line on stderr).
+    Registered once per template (:func:`sst_core.register.template_map`: a minute or
+    three the first time, said in one line on stderr, then read from the cache). None on
+    anny's own topologies (nothing to map), without faces, or where anny does not register
+    to the identity (one line on stderr; the meshes then go on as given).
     """
     from sst_core.errors import InputError
+    from sst_core.register import cache_folder, template_digest
     from sst_core.topology import anny_reference, faces_digest
 
     if faces is None:
@@ -419,16 +448,39 @@ def template_weights(identity_vertices, faces) -> np.ndarray | None:
     faces = np.asarray(faces, dtype=np.int64)
     if anny_reference(faces_digest(faces), len(identity)) is not None:
         return None
-    from sst_core.register import cache_folder, template_digest
-
     if not (cache_folder() / f"{template_digest(faces, len(identity))}.npz").exists():
         print(f"sst: registering anny to a template of {len(identity):,} vertices, once "
               f"(a minute or three; cached in {cache_folder()})", file=sys.stderr)  # fmt: skip
     try:
-        return template_map(identity, faces).vertex_weights(identity, faces)
+        return template_map(identity, faces)
     except InputError as e:
-        print(f"sst: {e}; the meshes' frames count every vertex once", file=sys.stderr)
+        print(f"sst: {e}; the meshes go on as given", file=sys.stderr)
         return None
+
+
+def through_map(template: TemplateMap, meshes: np.ndarray, faces, every: bool = True):
+    """Meshes of a foreign template de-posed by anny fitted to them through its map.
+
+    Each mesh ``(V, 3)`` of ``meshes`` ``(B, V, 3)`` is resampled onto anny's topology, anny
+    is fitted to it (:func:`sst_core.fitting.fit_anny`, seconds; the last few fits are
+    kept), and the fit's neutral mesh (the given mesh with its fitted skinning undone) is
+    mapped back onto the template. A fit further than
+    :data:`~sst_core.depose.FIT_MAX_RMS_M` (RMS) from its resampled mesh is not used, as on
+    anny's own topologies: SMPL's bodies, beyond anny's builds and with mitten hands, are
+    18 to 39 mm off. Returns ``(B', V, 3)`` float64: every mesh (``every``) or those whose
+    fit is used; None where none (or, with ``every``, not all) are.
+    """
+    from sst_core.depose import FIT_MAX_RMS_M
+    from sst_core.fitting import fit_anny_kept
+
+    out = []
+    for mesh in np.asarray(meshes, dtype=np.float32):
+        fit = fit_anny_kept(template.to_anny(mesh, faces), template.topology)
+        if fit.rms_m <= FIT_MAX_RMS_M:
+            out.append(template.from_anny(fit.neutral).astype(np.float64))
+        elif every:
+            return None
+    return np.stack(out) if out else None
 
 
 def _via_anny(model, identity_vertices, frames, faces, batch_size, device, **options):

@@ -295,6 +295,35 @@ def test_vertex_weights_make_the_template_s_means_anny_s(coarse_registration):
 
 
 @pytest.mark.slow
+def test_a_posed_mesh_of_the_template_is_de_posed_through_the_map(coarse_registration):
+    """anny fitted to a posed mesh resampled onto its topology, its neutral mesh mapped back,
+    is close to the template's own neutral mesh; a fit that misses is not used."""
+    from sst_core.body import Identity, get_body
+    from sst_core.frames import identity_frame
+    from sst_core.motions.library import get_motion, motion_names
+    from sst_core.transfer import through_map
+
+    mapping, vertices, faces, _ = coarse_registration
+    body = get_body("notoes_collapse10pc")
+    clip = get_motion(motion_names("heldout")[0])
+    frame = clip.n_frames // 2
+    posed = body.pose(body.rest_shape([Identity("coarse", PHENOTYPE)]),
+                      torch.tensor(clip.rotvecs[frame : frame + 1]),
+                      torch.tensor(clip.translation[frame : frame + 1]))[0].numpy()  # fmt: skip
+
+    def canonical_rmse(a, b):
+        a, b = torch.as_tensor(a).double()[None], torch.as_tensor(b).double()[None]
+        a, b = identity_frame(a).to_canonical(a), identity_frame(b).to_canonical(b)
+        return float((a - b).pow(2).sum(-1).mean().sqrt())
+
+    neutral = through_map(mapping, posed[None], faces)
+    assert neutral.shape == (1, *vertices.shape)
+    assert canonical_rmse(neutral[0], vertices) < 0.25 * canonical_rmse(posed, vertices)
+    noisy = posed + np.random.default_rng(0).normal(0.0, 0.04, posed.shape)  # 4 cm of noise
+    assert through_map(mapping, noisy[None].astype(np.float32), faces) is None  # not used
+
+
+@pytest.mark.slow
 def test_save_load_and_cache(coarse_registration, tmp_path, monkeypatch):
     mapping, vertices, faces, _ = coarse_registration
     path = mapping.save(tmp_path / "map.npz")

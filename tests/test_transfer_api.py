@@ -172,7 +172,7 @@ def test_load_checkpoint_on_a_missing_file_raises_input_error(tmp_path):
         load_checkpoint(tmp_path)  # a folder is not a checkpoint file
 
 
-def test_template_weights_register_only_a_template_that_is_not_anny_s(
+def test_foreign_template_registers_only_a_template_that_is_not_anny_s(
     tiny_corpus, meshes, monkeypatch, capsys
 ):
     """anny's own topology counts every vertex once, with no registration; another template
@@ -187,11 +187,11 @@ def test_template_weights_register_only_a_template_that_is_not_anny_s(
         raise InputError(None, "anny did not register to this mesh (a test)")
 
     monkeypatch.setattr(api, "template_map", refuse)
-    assert api.template_weights(identity, faces) is None  # anny's notoes_collapse5pc
+    assert api.foreign_template(identity, faces) is None  # anny's notoes_collapse5pc
     assert capsys.readouterr().err == ""
     other = np.ascontiguousarray(np.asarray(faces)[:, [0, 2, 1]])  # another template
     monkeypatch.setenv("SST_CACHE", str(tiny_corpus / "no_cache_here"))
-    assert api.template_weights(identity, other) is None
+    assert api.foreign_template(identity, other) is None
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "registering anny" in err[0] and "did not register" in err[1]
 

@@ -73,11 +73,11 @@ def model_frames(
     ``fit``: fit anny to a posed identity and to the moving body (None for both: as the
     model's checkpoint says; :func:`sst_core.transfer.prepare_identity`); ``register``:
     on a template that is not anny's, read the canonical frames with the weights of a
-    registration of anny to the identity (:func:`sst_core.transfer.template_weights`). A
+    registration of anny to the identity (:func:`sst_core.transfer.foreign_template`). A
     ``cache`` must be one of the same ``mirror``, ``fit``, ``register`` and frame 0 (its
     fingerprint says so).
     """
-    from sst_core.transfer import deform_world, prepare_identity, prepare_source, template_weights
+    from sst_core.transfer import deform_world, foreign_template, prepare_identity, prepare_source
 
     prepared = []  # filled on first use, under the LazyFrames lock
 
@@ -95,9 +95,9 @@ def model_frames(
         if todo and not prepared:
             model.eval()
             ident = torch.from_numpy(np.ascontiguousarray(identity, dtype=np.float32))[None]
-            weights = template_weights(identity, faces) if register else None
+            template = foreign_template(identity, faces) if register else None
             ident = prepare_identity(model, ident, faces, neutral=neutral, mirror=mirror, fit=fit,
-                                     weights=weights)  # fmt: skip
+                                     template=template)  # fmt: skip
             first = torch.from_numpy(np.ascontiguousarray(poses.take([0])))  # (1, V, 3)
             prepared.extend([ident, prepare_source(model, first, ident, fit=fit)])
         for start in range(0, len(todo), batch_size):
