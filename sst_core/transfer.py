@@ -100,6 +100,10 @@ class PreparedIdentity:
     deposed : bool
         With ``template``: the identity was de-posed by anny fitted through it, so the
         moving body may be too (:func:`prepare_source`).
+    as_given : PreparedIdentity or None
+        With ``deposed``: the identity prepared as it was given, which :func:`deform_world`
+        reads where the moving body could not be de-posed through the map (a base reading
+        the identity's rotations wants the identity's own mesh, not a mapped one).
     """
 
     frame: Frame
@@ -112,6 +116,7 @@ class PreparedIdentity:
     weights: torch.Tensor | None = None
     template: TemplateMap | None = None
     deposed: bool = False
+    as_given: "PreparedIdentity | None" = None
 
     @property
     def n_vertices(self) -> int:
@@ -153,7 +158,7 @@ def prepare_identity(
     given = identity
     if fit is None:
         fit = getattr(model, "fit_anny", False)
-    weights, deposed = None, False
+    weights, deposed, original = None, False, identity
     if template is not None:
         faces_np = np.asarray(faces, dtype=np.int64)
         first = identity[0].detach().cpu().numpy()
@@ -176,6 +181,11 @@ def prepare_identity(
         frame, inputs[..., :3], style, faces_t, network=network, weights=weights,
         template=template, deposed=deposed,
     )  # fmt: skip
+    if deposed:
+        prepared.as_given = prepare_identity(
+            model, original, faces, neutral=False, mirror=mirror, fit=False,
+            network_vertices=network_vertices, template=template,
+        )  # fmt: skip
     if getattr(model, "mirror_average", False) if mirror is None else mirror:
         twin, n = None, given.shape[1]
         if faces_t is not None:
@@ -295,6 +305,8 @@ def deform_world(
     None: each frame's base de-poses that frame on its own (the per-frame path, for frames
     of different bodies: :meth:`sst_core.residual.BaseResidual.deposed_pose`).
     """
+    if prepared.deposed and (source is None or source.rest is None):
+        prepared = prepared.as_given  # the base reads the identity's own rotations
     if pose.shape[1] != prepared.n_vertices:
         raise ValueError(
             f"frames have {pose.shape[1]:,} vertices, the identity {prepared.n_vertices:,}"

@@ -324,6 +324,48 @@ def test_a_posed_mesh_of_the_template_is_de_posed_through_the_map(coarse_registr
 
 
 @pytest.mark.slow
+def test_an_identity_de_posed_through_the_map_only_with_its_moving_body(coarse_registration):
+    """A moving body whose fit misses gives no neutral mesh; the base then reads the
+    identity's rotations, and reads them from the identity as given, not as mapped."""
+    import dataclasses
+
+    from sst_core.body import Identity, get_body
+    from sst_core.model import PRESETS, ModelConfig
+    from sst_core.motions.library import get_motion, motion_names
+    from sst_core.residual import BaseResidual
+    from sst_core.transfer import deform_world, prepare_identity, prepare_source
+
+    mapping, vertices, faces, _ = coarse_registration
+    faces = np.ascontiguousarray(np.asarray(faces)[:, [1, 2, 0]])  # the same triangles, and
+    mapping = dataclasses.replace(  # a template that is not anny's: no reference body
+        mapping, digest=reg.template_digest(faces, len(vertices)),
+        to_bary=np.ascontiguousarray(mapping.to_bary[:, [1, 2, 0]]),
+    )  # fmt: skip
+    torch.manual_seed(0)
+    config = ModelConfig.from_dict(
+        {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": "fitted"}
+    )
+    model = BaseResidual(config).eval()
+    body = get_body("notoes_collapse10pc")  # the identity in a pose anny fits through the map
+    clip = get_motion(motion_names("heldout")[0])
+    frame = clip.n_frames // 2
+    identity = body.pose(body.rest_shape([Identity("coarse", PHENOTYPE)]),
+                         torch.tensor(clip.rotvecs[frame : frame + 1]),
+                         torch.tensor(clip.translation[frame : frame + 1]))  # fmt: skip
+    noisy = vertices + np.random.default_rng(1).normal(0.0, 0.04, vertices.shape)
+    frames = torch.as_tensor(noisy.astype(np.float32))[None]
+    with torch.no_grad():
+        prepared = prepare_identity(model, identity, faces, fit=True, template=mapping)
+        assert prepared.deposed and prepared.as_given is not None
+        source = prepare_source(model, frames, prepared, fit=True)
+        assert source.rest is None  # no anny fits the noisy body
+        got = deform_world(model, frames, prepared, source)
+        plain = prepare_identity(model, identity, faces, fit=False, template=mapping)
+        assert not plain.deposed
+        torch.testing.assert_close(got, deform_world(model, frames, plain, source))
+
+
+@pytest.mark.slow
 def test_save_load_and_cache(coarse_registration, tmp_path, monkeypatch):
     mapping, vertices, faces, _ = coarse_registration
     path = mapping.save(tmp_path / "map.npz")
