@@ -118,8 +118,7 @@ class BatchSource:
         self._prefetch = ThreadPoolExecutor(1) if self.base is not None else None
         self._next = None  # the batch drawn ahead, a future
         self._pending = None  # the draw state before it
-        self._meshings = {}  # index into MESHING_DENSITIES -> (Meshing, faces, edges)
-        self._weights = {}  # MeshingSpec -> its vertex weights (W,)
+        self._meshings = {}  # index into MESHING_DENSITIES -> (Meshing, faces, edges, weights)
 
     def next(self) -> Batch:
         """The next step's batch (and, drawing ahead, the one after it started)."""
@@ -171,23 +170,23 @@ class BatchSource:
             triplets = dataclasses.replace(triplets, pose_rest=rest.to(triplets.pose.dtype))
         faces, edges, weights = self.faces, self.edges, None
         if cfg.task != "depose" and cfg.meshing_share and self.rng.random() < cfg.meshing_share:
-            meshing, mesh_faces, edges = self.meshing(int(self.rng.integers(cfg.meshings)))
+            meshing, mesh_faces, edges, weights = self.meshing(int(self.rng.integers(cfg.meshings)))
             triplets = on_meshing(triplets, self.corpus.faces, meshing)
             faces = mesh_faces if self.faces is not None else None
-            weights = self._weights[meshing.spec]
         whole = whole_inputs(triplets, faces, self.base, depose, weights)
         return (whole, edges) if with_edges else whole
 
     def meshing(self, index: int) -> tuple:
-        """Training meshing ``index``: ``(Meshing, faces (F, 3) tensor, edges (E, 2))``."""
+        """Training meshing ``index``: ``(Meshing, faces (F, 3), edges (E, 2), weights (W,))``."""
         if index not in self._meshings:
             from sst_core.meshing import training_meshing
 
             density = MESHING_DENSITIES[index % len(MESHING_DENSITIES)]
             meshing = training_meshing(index + 1, density, self.corpus.config.topology)
             faces = torch.as_tensor(meshing.faces, dtype=torch.int64)
-            self._meshings[index] = (meshing, faces, mesh_edges(meshing.faces))
-            self._weights[meshing.spec] = meshing.vertex_weights()  # its canonical frames
+            # the vertex weights its canonical frames are read with (Meshing.vertex_weights)
+            weights = meshing.vertex_weights()
+            self._meshings[index] = (meshing, faces, mesh_edges(meshing.faces), weights)
         return self._meshings[index]
 
     def deposing(self, triplets: Triplets) -> Triplets:

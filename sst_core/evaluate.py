@@ -35,6 +35,7 @@ from sst_core.corpus import SPLITS, Corpus, Triplets
 from sst_core.errors import InputError
 from sst_core.external import for_faces, run_external
 from sst_core.external import render_markdown as render_external
+from sst_core.foreign import foreign_template
 from sst_core.heldout import (
     BUILD_SPLIT,
     FOREIGN_SPLIT,
@@ -48,7 +49,6 @@ from sst_core.metrics import hausdorff_batch, masked_rmse, pmd, rmse, rmse_centr
 from sst_core.model import count_parameters
 from sst_core.plots import plot_splits
 from sst_core.predict import predict
-from sst_core.transfer import foreign_template
 
 COPY_FLOOR = "copy_input"
 ARAP = "arap"
@@ -293,7 +293,7 @@ def evaluate(
     register : bool
         Networks read the meshes of a template that is not anny's (the external files,
         ``val_foreign_template``) in canonical frames weighted by a registration of anny
-        to the template (:func:`sst_core.transfer.foreign_template`, once per template,
+        to the template (:func:`sst_core.foreign.foreign_template`, once per template,
         cached), as ``sst-transfer`` does; False: every vertex counts once.
 
     Returns

@@ -181,12 +181,11 @@ def pose_frame(
     p = (pose - centre)[..., :2].double()  # (B, V, 2)
     q = canonical_identity[..., :2].double().expand_as(p)
     cross = p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0]  # (B, V)
-    dot = (p * q).sum(-1)  # (B, V)
     if weights is None:
         cross, dot = cross.sum(1), (p * q).sum((1, 2))
     else:
         w = weights.to(p.device).double()[None]
-        cross, dot = (cross * w).sum(1), (dot * w).sum(1)
+        cross, dot = (cross * w).sum(1), ((p * q).sum(-1) * w).sum(1)
     angle = torch.atan2(cross, dot).to(pose.dtype)  # (B,)
     return Frame(rotation_z(angle), centre)
 

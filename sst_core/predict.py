@@ -41,7 +41,7 @@ def predict(
     it. False: each frame is de-posed on its own (the per-frame path). ``fit``, ``mirror``:
     as :func:`prepare_identity` (None: the checkpoint's settings). ``template``: anny
     registered to the triplets' template where it is not anny's
-    (:func:`sst_core.transfer.foreign_template`).
+    (:func:`sst_core.foreign.foreign_template`).
 
     Returns
     -------

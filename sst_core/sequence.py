@@ -83,7 +83,7 @@ def transfer_files(
         (:func:`sst_core.transfer.transfer_stream`'s ``via_anny``).
     register : bool
         Meshes of another template are read in canonical frames weighted by a
-        registration of anny to the identity (:func:`sst_core.transfer.foreign_template`).
+        registration of anny to the identity (:func:`sst_core.foreign.foreign_template`).
 
     Returns
     -------

@@ -26,7 +26,6 @@ says (the explorer's live preview does).
 from __future__ import annotations
 
 import dataclasses
-import sys
 from importlib import resources
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -35,10 +34,17 @@ import numpy as np
 import torch
 
 from sst_core.checkpoint import load_checkpoint
+from sst_core.foreign import (
+    foreign_template,
+    rest_through_map,
+    template_weights,
+    through_anny,
+    through_map,
+)
 from sst_core.frames import Frame, canonical_inputs, identity_frame, pose_frame
 from sst_core.inference import NETWORK_VERTICES, NetworkSubset, fast_deform
 from sst_core.model import Generator
-from sst_core.register import TemplateMap, template_map
+from sst_core.register import TemplateMap
 from sst_core.residual import BaseResidual
 from sst_core.symmetry import mirror as mirror_image
 from sst_core.symmetry import topology_mirror_map
@@ -91,19 +97,12 @@ class PreparedIdentity:
     network : NetworkSubset or None
         The vertices the network reads, on a mesh denser than
         :data:`~sst_core.inference.NETWORK_VERTICES`; None: all of them.
-    weights : torch.Tensor or None
-        ``(V,)``: each vertex's count in the canonical frames of the identity and of
-        every frame (:mod:`sst_core.frames`; a template that is not anny's,
-        :meth:`~sst_core.register.TemplateMap.vertex_weights`); None: once each.
-    template : TemplateMap or None
-        anny registered to a template that is not anny's (:func:`foreign_template`).
-    deposed : bool
-        With ``template``: the identity was de-posed by anny fitted through it, so the
-        moving body may be too (:func:`prepare_source`).
+    weights, template : torch.Tensor, TemplateMap or None
+        On a template that is not anny's (:mod:`sst_core.foreign`): each vertex's count in
+        the canonical frames ``(V,)``, and anny registered to the template.
     as_given : PreparedIdentity or None
-        With ``deposed``: the identity prepared as it was given, which :func:`deform_world`
-        reads where the moving body could not be de-posed through the map (a base reading
-        the identity's rotations wants the identity's own mesh, not a mapped one).
+        Where the identity was de-posed through ``template`` (:attr:`deposed`): it prepared
+        as given, which :func:`deform_world` reads where the moving body was not.
     """
 
     frame: Frame
@@ -115,8 +114,12 @@ class PreparedIdentity:
     network: NetworkSubset | None = None
     weights: torch.Tensor | None = None
     template: TemplateMap | None = None
-    deposed: bool = False
     as_given: "PreparedIdentity | None" = None
+
+    @property
+    def deposed(self) -> bool:
+        """Whether the identity was de-posed through its template's map."""
+        return self.as_given is not None
 
     @property
     def n_vertices(self) -> int:
@@ -149,27 +152,22 @@ def prepare_identity(
     model's ``fit_anny``, set from its checkpoint). ``network_vertices``: on a mesh of
     more vertices, a residual model's network reads only a spread subset of them
     (:class:`~sst_core.inference.NetworkSubset`), its style computed there alone.
-    ``template``: anny registered to the identity's template where it is not anny's
-    (:func:`foreign_template`): each vertex then counts in the canonical frames as the
-    anny vertices it stands for, and with ``fit`` a posed identity is de-posed by anny
-    fitted to it through the map (:func:`through_map`).
+    ``template``: anny registered to a template that is not anny's
+    (:func:`sst_core.foreign.foreign_template`): the canonical frames are weighted, and
+    with ``fit`` the identity is de-posed through the map (:func:`~sst_core.foreign.through_map`).
     """
     faces_t = _faces_for(model, faces, identity.device)
     given = identity
     if fit is None:
         fit = getattr(model, "fit_anny", False)
-    weights, deposed, original = None, False, identity
+    weights, original, mapped = None, identity, False
     if template is not None:
-        faces_np = np.asarray(faces, dtype=np.int64)
-        first = identity[0].detach().cpu().numpy()
-        weights = torch.as_tensor(
-            template.vertex_weights(first, faces_np), dtype=identity.dtype, device=identity.device
-        )
+        weights = template_weights(template, identity, faces)
         if getattr(model, "reads_base", False) and fit and not neutral:
-            neutrals = through_map(template, identity.detach().cpu().numpy(), faces_np)
+            neutrals = through_map(template, identity.detach().cpu().numpy(), faces)
             if neutrals is not None:
                 identity = torch.as_tensor(neutrals, dtype=identity.dtype, device=identity.device)
-                given, neutral, deposed = identity, True, True
+                given, neutral, mapped = identity, True, True
     if getattr(model, "reads_base", False) and not neutral:
         identity = model.depose(identity, faces_t, fit=fit, learnt=deposer_run(model))
         given, neutral = identity, True  # the mirror image is the de-posed one's
@@ -179,9 +177,9 @@ def prepare_identity(
     style = None if network is not None else model.style(inputs)  # else the subset's own
     prepared = PreparedIdentity(
         frame, inputs[..., :3], style, faces_t, network=network, weights=weights,
-        template=template, deposed=deposed,
+        template=template,
     )  # fmt: skip
-    if deposed:
+    if mapped:
         prepared.as_given = prepare_identity(
             model, original, faces, neutral=False, mirror=mirror, fit=False,
             network_vertices=network_vertices, template=template,
@@ -272,7 +270,7 @@ def prepare_source(
     fit : bool, optional
         Fit anny to the frames where the model's base reads fitted poses and the topology
         is one of anny's (seconds, once), or, on a template registered to anny whose
-        identity was de-posed through the map, through that map (:func:`through_map`);
+        identity was de-posed through the map, through that map (:mod:`sst_core.foreign`);
         False: the learnt de-poser. None: the model's ``fit_anny``.
     """
     if not getattr(model, "reads_base", False) or model.config.base_rotations == "identity":
@@ -284,11 +282,7 @@ def prepare_source(
     canonical = identity_frame(frames, weights).to_canonical(frames).numpy()  # (K, V, 3)
     rest = model.source_rest(canonical, prepared.faces, fit=fit, learnt=deposer_run(model))
     if rest is None and prepared.deposed and fit:  # a foreign template, through its map
-        faces = prepared.faces.cpu().numpy()
-        neutrals = through_map(prepared.template, frames.numpy(), faces, every=False)
-        if neutrals is not None:
-            mean = torch.as_tensor(neutrals, dtype=torch.float64).mean(dim=0, keepdim=True)
-            rest = identity_frame(mean, weights).to_canonical(mean)[0].numpy()
+        rest = rest_through_map(prepared.template, frames, prepared.faces, weights)
     source = PreparedSource(rest)
     if prepared.mirrored is not None and source.rest is not None:
         image = mirror_image(torch.as_tensor(source.rest)[None], prepared.twin)  # (1, V, 3)
@@ -406,22 +400,17 @@ def transfer_stream(
         Also run the mirror images and average (twice the time); None: the checkpoint's
         setting.
     via_anny : bool
-        Meshes of a template that is not anny's go through anny's topology: anny is
-        registered once to the identity (:func:`sst_core.register.template_map`, minutes,
-        cached per template; the identity must stand in an A or T pose), every mesh is
-        resampled onto anny's topology, transferred there, and mapped back.
+        Meshes of a template that is not anny's are resampled onto anny's topology,
+        transferred there and mapped back (:func:`sst_core.foreign.through_anny`).
     register : bool
-        On a template that is not anny's, register anny to the identity once (the same
-        map as ``via_anny``, cached per template, :func:`foreign_template`): every vertex
-        then counts in the canonical frames as the anny vertices it stands for, and with
-        ``fit`` the identity and the moving body are de-posed by anny fitted through the
-        map where it fits; the transfer itself stays on the template. False: every vertex
-        counts once, and the base reads the identity's rotations.
+        On a template that is not anny's, register anny to the identity once (cached) and
+        read the meshes through it, on the template (:mod:`sst_core.foreign`); False: every
+        vertex counts once, and the base reads the identity's rotations.
     """
     if via_anny:
-        yield from _via_anny(model, identity_vertices, frames, faces, batch_size, device,
-                             per_frame=per_frame, source_frames=source_frames, fit=fit,
-                             mirror=mirror)  # fmt: skip
+        yield from through_anny(transfer_stream, model, identity_vertices, frames, faces,
+                                batch_size, device, per_frame=per_frame,
+                                source_frames=source_frames, fit=fit, mirror=mirror)  # fmt: skip
         return
     if batch_size < 1:
         raise ValueError(f"batch_size must be positive, got {batch_size}")
@@ -440,73 +429,6 @@ def transfer_stream(
         if source is None and not per_frame:
             source = prepare_source(model, pose[:source_frames], prepared, fit=fit)
         yield from deform_world(model, pose, prepared, source).cpu().numpy()
-
-
-def foreign_template(identity_vertices, faces) -> TemplateMap | None:
-    """The registration of anny to the identity's template, where it is not anny's.
-
-    Registered once per template (:func:`sst_core.register.template_map`: a minute or
-    three the first time, said in one line on stderr, then read from the cache). None on
-    anny's own topologies (nothing to map), without faces, or where anny does not register
-    to the identity (one line on stderr; the meshes then go on as given).
-    """
-    from sst_core.errors import InputError
-    from sst_core.register import cache_folder, template_digest
-    from sst_core.topology import anny_reference, faces_digest
-
-    if faces is None:
-        return None
-    identity = np.asarray(identity_vertices, dtype=np.float32)
-    faces = np.asarray(faces, dtype=np.int64)
-    if anny_reference(faces_digest(faces), len(identity)) is not None:
-        return None
-    if not (cache_folder() / f"{template_digest(faces, len(identity))}.npz").exists():
-        print(f"sst: registering anny to a template of {len(identity):,} vertices, once "
-              f"(a minute or three; cached in {cache_folder()})", file=sys.stderr)  # fmt: skip
-    try:
-        return template_map(identity, faces)
-    except InputError as e:
-        print(f"sst: {e}; the meshes go on as given", file=sys.stderr)
-        return None
-
-
-def through_map(template: TemplateMap, meshes: np.ndarray, faces, every: bool = True):
-    """Meshes of a foreign template de-posed by anny fitted to them through its map.
-
-    Each mesh ``(V, 3)`` of ``meshes`` ``(B, V, 3)`` is resampled onto anny's topology, anny
-    is fitted to it (:func:`sst_core.fitting.fit_anny`, seconds; the last few fits are
-    kept), and the fit's neutral mesh (the given mesh with its fitted skinning undone) is
-    mapped back onto the template. A fit further than
-    :data:`~sst_core.depose.FIT_MAX_RMS_M` (RMS) from its resampled mesh is not used, as on
-    anny's own topologies: SMPL's bodies, beyond anny's builds and with mitten hands, are
-    18 to 39 mm off. Returns ``(B', V, 3)`` float64: every mesh (``every``) or those whose
-    fit is used; None where none (or, with ``every``, not all) are.
-    """
-    from sst_core.depose import FIT_MAX_RMS_M
-    from sst_core.fitting import fit_anny_kept
-
-    out = []
-    for mesh in np.asarray(meshes, dtype=np.float32):
-        fit = fit_anny_kept(template.to_anny(mesh, faces), template.topology)
-        if fit.rms_m <= FIT_MAX_RMS_M:
-            out.append(template.from_anny(fit.neutral).astype(np.float64))
-        elif every:
-            return None
-    return np.stack(out) if out else None
-
-
-def _via_anny(model, identity_vertices, frames, faces, batch_size, device, **options):
-    """:func:`transfer_stream` through anny's topology (its ``via_anny``)."""
-    if faces is None:
-        raise ValueError("via_anny maps meshes by their surfaces: pass the meshes' faces")
-    identity = np.asarray(identity_vertices, dtype=np.float32)
-    faces = np.asarray(faces, dtype=np.int64)
-    template = template_map(identity, faces)  # (A, 3) <-> (V, 3), cached per template
-    resampled = (template.to_anny(np.asarray(f, dtype=np.float32), faces) for f in frames)
-    stream = transfer_stream(model, template.to_anny(identity, faces), resampled, batch_size,
-                             device, template.anny_faces, **options)  # fmt: skip
-    for out in stream:
-        yield template.from_anny(out)
 
 
 def _batches(frames: Iterable, size: int, first: int) -> Iterator[list]:

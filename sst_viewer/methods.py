@@ -42,7 +42,7 @@ class MethodSpec:
     register : bool
         For a model on a template that is not anny's: read the meshes' canonical frames
         with the weights of a registration of anny to the identity (minutes once per
-        template, cached; :func:`sst_core.transfer.foreign_template`); False
+        template, cached; :func:`sst_core.foreign.foreign_template`); False
         (``sst-view --no-register``): every vertex counts once.
     """
 

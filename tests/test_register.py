@@ -299,9 +299,9 @@ def test_a_posed_mesh_of_the_template_is_de_posed_through_the_map(coarse_registr
     """anny fitted to a posed mesh resampled onto its topology, its neutral mesh mapped back,
     is close to the template's own neutral mesh; a fit that misses is not used."""
     from sst_core.body import Identity, get_body
+    from sst_core.foreign import through_map
     from sst_core.frames import identity_frame
     from sst_core.motions.library import get_motion, motion_names
-    from sst_core.transfer import through_map
 
     mapping, vertices, faces, _ = coarse_registration
     body = get_body("notoes_collapse10pc")
@@ -432,7 +432,8 @@ def test_transfer_via_anny_runs_on_anny_and_maps_back(coarse_registration, monke
 
     api = importlib.import_module("sst_core.transfer")  # the module, not its function
     mapping, vertices, faces, _ = coarse_registration
-    monkeypatch.setattr(api, "template_map", lambda v, f: mapping)  # the fixture's map
+    monkeypatch.setattr(importlib.import_module("sst_core.foreign"), "template_map",
+                        lambda v, f: mapping)  # the fixture's map  # fmt: skip
     torch.manual_seed(0)
     config = ModelConfig.from_dict({**PRESETS["tiny"].to_dict(), "normals": True})
     model = BaseResidual(config).eval()

@@ -179,7 +179,7 @@ def test_foreign_template_registers_only_a_template_that_is_not_anny_s(
     is registered once (a cached map) and a refusal is one line, the vertices then once."""
     import importlib
 
-    api = importlib.import_module("sst_core.transfer")  # the module, not its function
+    api = importlib.import_module("sst_core.foreign")
     faces = Corpus(tiny_corpus).faces
     identity, _ = meshes
 
@@ -209,3 +209,17 @@ def test_weighted_frames_with_equal_weights_are_the_plain_ones(meshes):
     a, b = pose_frame(pose, canonical), pose_frame(pose, canonical, ones)
     torch.testing.assert_close(b.rotation, a.rotation)
     torch.testing.assert_close(b.centre, a.centre)
+    # uneven weights: the weighted centroid, and the weighted least-squares turn about Z
+    w = torch.as_tensor(np.random.default_rng(0).uniform(0.1, 3.0, identity.shape[0]))
+    weighted = identity_frame(ident, w)
+    expect = (identity * w.numpy()[:, None]).sum(0) / w.numpy().sum()
+    np.testing.assert_allclose(weighted.centre[0, 0].numpy(), expect, atol=1e-9)
+    assert not torch.allclose(weighted.centre, plain.centre)
+    frame = pose_frame(pose, canonical, w)
+    p = (pose - frame.centre)[..., :2].numpy()
+    q = canonical[..., :2].numpy()
+    cross = ((p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0]) * w.numpy()).sum(1)
+    dot = ((p * q).sum(-1) * w.numpy()).sum(1)
+    angle = np.arctan2(cross, dot)
+    np.testing.assert_allclose(frame.rotation[:, 0, 0].numpy(), np.cos(angle), atol=1e-9)
+    np.testing.assert_allclose(frame.rotation[:, 1, 0].numpy(), np.sin(angle), atol=1e-9)

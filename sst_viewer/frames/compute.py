@@ -73,11 +73,12 @@ def model_frames(
     ``fit``: fit anny to a posed identity and to the moving body (None for both: as the
     model's checkpoint says; :func:`sst_core.transfer.prepare_identity`); ``register``:
     on a template that is not anny's, read the canonical frames with the weights of a
-    registration of anny to the identity (:func:`sst_core.transfer.foreign_template`). A
+    registration of anny to the identity (:func:`sst_core.foreign.foreign_template`). A
     ``cache`` must be one of the same ``mirror``, ``fit``, ``register`` and frame 0 (its
     fingerprint says so).
     """
-    from sst_core.transfer import deform_world, foreign_template, prepare_identity, prepare_source
+    from sst_core.foreign import foreign_template
+    from sst_core.transfer import deform_world, prepare_identity, prepare_source
 
     prepared = []  # filled on first use, under the LazyFrames lock
 
