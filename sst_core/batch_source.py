@@ -46,12 +46,16 @@ def posing_bodies(triplets: Triplets) -> Triplets:
     )
 
 
-def on_meshing(triplets: Triplets, corpus_faces, meshing) -> Triplets:
+def on_meshing(triplets: Triplets, corpus_faces, meshing, mapped: bool = False) -> Triplets:
     """``triplets`` resampled onto another meshing of anny's surface (exact ground truth).
 
-    Their base takes the path a template that is not anny's takes at inference: no
-    reference body, so no de-posing and rotations read from the identity
-    (``pose_rest`` is dropped).
+    Their base takes a path a template that is not anny's takes at inference. Not
+    ``mapped``: where anny cannot be fitted through the template's registration, no
+    de-posing and rotations read from the identity (``pose_rest`` is dropped).
+    ``mapped``: where it can (:func:`sst_core.foreign.through_map`), the poses' neutral
+    meshes are resampled with them (the corpus's true ones, which the fit mapped back
+    stands in for, as on anny's topology); the caller has de-posed the identities on
+    anny's topology first (:meth:`BatchSource.deposed`).
     """
     from sst_core.meshing import resample
 
@@ -59,8 +63,9 @@ def on_meshing(triplets: Triplets, corpus_faces, meshing) -> Triplets:
         return torch.from_numpy(resample(x, corpus_faces, meshing.face_index, meshing.weights))
 
     dtype = triplets.pose.dtype
-    moved = {k: move(getattr(triplets, k)).to(dtype) for k in ("pose", "identity", "gt")}
-    return dataclasses.replace(triplets, **moved, pose_rest=None)
+    names = ("pose", "identity", "gt") + (("pose_rest",) if mapped else ())
+    moved = {k: move(v).to(dtype) for k in names if (v := getattr(triplets, k)) is not None}
+    return dataclasses.replace(triplets, **{"pose_rest": None, **moved})
 
 
 class BatchSource:
@@ -171,7 +176,10 @@ class BatchSource:
         faces, edges, weights = self.faces, self.edges, None
         if cfg.task != "depose" and cfg.meshing_share and self.rng.random() < cfg.meshing_share:
             meshing, mesh_faces, edges, weights = self.meshing(int(self.rng.integers(cfg.meshings)))
-            triplets = on_meshing(triplets, self.corpus.faces, meshing)
+            mapped = bool(cfg.mapped_share) and self.rng.random() < cfg.mapped_share
+            if mapped:
+                triplets = self.deposed(triplets, depose)
+            triplets = on_meshing(triplets, self.corpus.faces, meshing, mapped)
             faces = mesh_faces if self.faces is not None else None
         whole = whole_inputs(triplets, faces, self.base, depose, weights)
         return (whole, edges) if with_edges else whole
@@ -188,6 +196,20 @@ class BatchSource:
             weights = meshing.vertex_weights()
             self._meshings[index] = (meshing, faces, mesh_edges(meshing.faces), weights)
         return self._meshings[index]
+
+    def deposed(self, triplets: Triplets, depose) -> Triplets:
+        """``triplets`` with their posed identities de-posed (``depose``) on anny's topology.
+
+        As inference de-poses an identity through its template's registration: on
+        anny's topology, before the meshes go back to the template.
+        """
+        posed = np.asarray(triplets.identity_motion) >= 0
+        if depose is None or not posed.any():
+            return triplets
+        identity = triplets.identity.clone()
+        identity[torch.as_tensor(posed)] = depose(identity[torch.as_tensor(posed)], self.faces)
+        motion = np.where(posed, -1, np.asarray(triplets.identity_motion))
+        return dataclasses.replace(triplets, identity=identity, identity_motion=motion)
 
     def deposing(self, triplets: Triplets) -> Triplets:
         """Triplets of the de-posing task (``TrainConfig.task``) from posed identities."""

@@ -79,6 +79,11 @@ class TrainConfig:
         Probability, per batch, that the batch is resampled onto one of ``meshings``
         other meshings of anny's surface (:mod:`sst_core.meshing`, exact ground truth),
         taking the path a template that is not anny's takes at inference.
+    mapped_share : float
+        Probability, per meshing batch, that it takes the path of a template that anny
+        fits through its registration (:func:`sst_core.batch_source.on_meshing`'s
+        ``mapped``: the poses' neutral meshes resampled with them, the identities
+        de-posed on anny's topology first) rather than the identity's rotations.
     meshings : int
         How many training meshings (:data:`sst_core.batch_source.MESHING_DENSITIES`).
     normals : bool
@@ -152,6 +157,7 @@ class TrainConfig:
     random_share: float = 0.5
     build_share: float = 0.0
     meshing_share: float = 0.0
+    mapped_share: float = 0.0
     meshings: int = 6
     normals: bool = True
     base_rotations: str = "identity"
@@ -200,7 +206,8 @@ class TrainConfig:
                 raise InputError(cli_flag(name), f"must be positive, got {getattr(self, name)}")
         if not 0 <= self.lr_min <= self.lr:
             raise InputError(cli_flag("lr_min"), f"must lie in [0, --lr], got {self.lr_min}")
-        for name in ("identity_posed", "random_share", "build_share", "meshing_share"):
+        shares = ("identity_posed", "random_share", "build_share", "meshing_share", "mapped_share")
+        for name in shares:
             if not 0 <= getattr(self, name) <= 1:
                 raise InputError(cli_flag(name), f"is a share in [0, 1], got {getattr(self, name)}")
         for name, valid in (("loss", LOSS_KINDS), ("task", TASKS)):

@@ -112,6 +112,55 @@ def test_a_meshing_batch_is_the_same_triplets_on_another_meshing(tiny_corpus, tm
     torch.testing.assert_close(distances(whole.gt[0]), distances(gt[0]), atol=1e-5, rtol=0)
 
 
+def _fitted_model() -> torch.nn.Module:
+    """A tiny fitted-base transfer model that reads the foreign channel, de-poser attached."""
+    from sst_core.model import ModelConfig
+    from sst_core.residual import BaseResidual
+
+    def model(base_rotations, foreign_channel, seed):
+        torch.manual_seed(seed)
+        config = {**PRESETS["tiny"].to_dict(), "normals": True, "base_rotations": base_rotations,
+                  "foreign_channel": foreign_channel}  # fmt: skip
+        return BaseResidual(ModelConfig.from_dict(config)).eval()
+
+    generator = model("fitted", True, 0)
+    generator.attach_deposer(model("pose", False, 1))
+    return generator
+
+
+@pytest.mark.parametrize("mapped", [False, True])
+def test_a_mapped_meshing_batch_reads_the_poses_neutral_meshes(tiny_corpus, tmp_path, mapped):
+    """Through the registration (``mapped_share``) the base reads the poses' neutral meshes,
+    resampled, and the identities are de-posed on anny's topology; otherwise it reads the
+    identity's rotations (the foreign channel says which)."""
+    corpus = Corpus(tiny_corpus)
+    config = _config(tiny_corpus, tmp_path, meshing_share=1.0, meshings=1, identity_posed=1.0,
+                     mapped_share=float(mapped), base_rotations="fitted",
+                     deposer="given")  # fmt: skip
+
+    def source():
+        return BatchSource(config, corpus, _fitted_model(), torch.device("cpu"), 0,
+                           torch.Generator().manual_seed(0))  # fmt: skip
+
+    drawn = source()
+    whole = drawn.draw_whole()
+    assert whole.pose.shape[1] == drawn.meshing(0)[0].n_vertices
+    assert (whole.pose[..., -1] == float(not mapped)).all()
+    # the identity read: de-posed on anny's topology, then resampled (mapped), or as given
+    again = source()
+    t = corpus.sample("train", 2, again.rng, 1.0, config.random_share, 0.0)
+    m = drawn.meshing(0)[0]
+    want = again.deposed(t, again.depose).identity if mapped else t.identity
+    want = resample(want, corpus.faces, m.face_index, m.weights)
+
+    def distances(x):
+        x = torch.as_tensor(x).double()
+        return (x[:, None] - x[None]).norm(dim=-1)
+
+    torch.testing.assert_close(distances(whole.identity[0, :, :3]), distances(want[0]),
+                               atol=1e-5, rtol=0)  # fmt: skip
+
+
 def test_a_run_with_builds_and_meshings_resumes_exactly(tiny_corpus, tmp_path):
     cfg = dict(build_share=0.5, meshing_share=0.5, meshings=2, steps=4, ckpt_every=2)
     straight = tmp_path / "straight"

@@ -18,6 +18,7 @@ from sst_core.residual import BaseResidual
 from sst_core.transfer import transfer
 
 SHIPPED = Path(__file__).resolve().parents[1] / "recipes" / "shipped.toml"
+STAGES = ["deposer", "generator", "finetune", "templates"]
 
 
 def _tiny(steps: int) -> list:
@@ -35,8 +36,8 @@ def _steps(run: Path, stage: str) -> list:
 
 def test_the_shipped_recipe_lists_every_stage_each_from_an_earlier_one(tmp_path):
     recipe = read_recipe(SHIPPED)
-    assert [name for name, _ in recipe.stages] == ["deposer", "generator", "finetune"]
-    assert (recipe.export_stage, recipe.export_path) == ("finetune", "sst_pretrained.pt")
+    assert [name for name, _ in recipe.stages] == STAGES
+    assert (recipe.export_stage, recipe.export_path) == ("templates", "sst_pretrained.pt")
     assert recipe.corpus.topology == "notoes" and recipe.corpus.seed == 0
     configs = {name: stage_config(v, name, tmp_path, "corpus") for name, v in recipe.stages}
     for config in configs.values():
@@ -45,14 +46,16 @@ def test_the_shipped_recipe_lists_every_stage_each_from_an_earlier_one(tmp_path)
     assert configs["generator"].init == ""  # from scratch, but for the frozen de-poser
     assert configs["generator"].deposer == str(tmp_path / "deposer" / "last.pt")
     assert configs["finetune"].init == str(tmp_path / "generator" / "last.pt")
+    assert configs["templates"].init == str(tmp_path / "finetune" / "last.pt")
+    assert configs["templates"].mapped_share > 0 and configs["templates"].meshing_share > 0
     shipped = read_checkpoint(SHIPPED.parents[1] / "sst_core" / "assets" / "sst_pretrained.pt")
     for key in ("base_rotations", "context", "normals"):  # the shipped model's design
-        assert list(np.atleast_1d(getattr(configs["finetune"], key))) == list(
+        assert list(np.atleast_1d(getattr(configs["templates"], key))) == list(
             np.atleast_1d(shipped["model_config"][key])
         ), key
     assert shipped["deposer"]["model_config"]["base_rotations"] == configs["deposer"].base_rotations
-    half = stage_config(dict(recipe.stages)["finetune"], "finetune", tmp_path, "corpus", 0.5)
-    assert (half.minutes, half.steps) == (75.0, 15000)  # --scale 0.5
+    half = stage_config(dict(recipe.stages)["templates"], "templates", tmp_path, "corpus", 0.5)
+    assert (half.minutes, half.steps) == (60.0, 15000)  # --scale 0.5
 
 
 @pytest.mark.slow
@@ -64,11 +67,11 @@ def test_the_shipped_recipe_runs_end_to_end_resumably_at_a_tiny_budget(
     assert main(argv + _tiny(2)) == 0
     model_path = run / "sst_pretrained.pt"
     assert capsys.readouterr().out.strip() == f"wrote {model_path}"
-    for stage in ("deposer", "generator", "finetune"):  # one resumable state per stage
+    for stage in STAGES:  # one resumable state per stage
         assert [p.name for p in (run / stage).glob("*.pt")] == ["last.pt"]
         assert _steps(run, stage) == [1, 2]
-    finetune = read_checkpoint(run / "finetune" / "last.pt")["train_config"]
-    assert finetune["init"] == str(run / "generator" / "last.pt") and finetune["threads"] == 1
+    last = read_checkpoint(run / "templates" / "last.pt")["train_config"]
+    assert last["init"] == str(run / "finetune" / "last.pt") and last["threads"] == 1
     # the model loads from the file alone, with its de-poser, and transfers
     model = load_checkpoint(model_path)
     assert isinstance(model, BaseResidual) and isinstance(model.deposer, BaseResidual)
@@ -82,21 +85,23 @@ def test_the_shipped_recipe_runs_end_to_end_resumably_at_a_tiny_budget(
     # spent, a finished stage without its optimiser and discriminator
     kept = tmp_path / "kept"
     assert main(["--recipe", str(SHIPPED), "--out", str(run), "--keep-state", str(kept)]) == 0
-    assert "wrote 6 files" in capsys.readouterr().out
-    for stage in ("deposer", "generator", "finetune"):
+    assert "wrote 8 files" in capsys.readouterr().out
+    for stage in STAGES:
         assert read_checkpoint(kept / stage / "last.pt").keys() == read_checkpoint(
             run / stage / "last.pt").keys()  # fmt: skip
     slim = keep_state(read_recipe(SHIPPED), run, tmp_path / "slim", scale=1e-6)
     deposer = read_checkpoint(tmp_path / "slim" / "deposer" / "last.pt")
-    assert len(slim) == 6 and not {"g_opt", "d_opt", "discriminator"} & deposer.keys()
+    assert len(slim) == 8 and not {"g_opt", "d_opt", "discriminator"} & deposer.keys()
     assert all(torch.equal(v, read_checkpoint(run / "deposer" / "last.pt")["generator"][k])
                for k, v in deposer["generator"].items())  # fmt: skip
-    # the generator, which only the finished fine-tune started from, keeps no weights
-    dropped = tmp_path / "slim" / "generator" / "last.pt"
-    assert read_checkpoint(dropped, weights=False)["step"] == 2
-    with pytest.raises(InputError, match="kept without its weights"):
-        read_checkpoint(dropped)
-    assert dropped.stat().st_size < 0.1 * (run / "generator" / "last.pt").stat().st_size
+    # a stage that only a finished later stage started from keeps no weights
+    for stage in ("generator", "finetune"):
+        dropped = tmp_path / "slim" / stage / "last.pt"
+        assert read_checkpoint(dropped, weights=False)["step"] == 2
+        with pytest.raises(InputError, match="kept without its weights"):
+            read_checkpoint(dropped)
+        assert dropped.stat().st_size < 0.1 * (run / stage / "last.pt").stat().st_size
+    assert "generator" in read_checkpoint(tmp_path / "slim" / "templates" / "last.pt")
     elsewhere = tmp_path / "elsewhere"
     shutil.copytree(kept, elsewhere)
     moved = ["--recipe", str(SHIPPED), "--out", str(elsewhere), "--corpus", str(tiny_corpus)]
@@ -107,12 +112,12 @@ def test_the_shipped_recipe_runs_end_to_end_resumably_at_a_tiny_budget(
     assert {p: p.stat().st_mtime_ns for p in run.glob("*/last.pt")} == stamps
     # a larger budget: each stage goes on from its own last.pt, its log without repeats
     assert main(argv + _tiny(3)) == 0
-    for stage in ("deposer", "generator", "finetune"):
+    for stage in STAGES:
         assert _steps(run, stage) == [1, 2, 3]
         assert read_checkpoint(run / stage / "last.pt")["step"] == 3
     # the kept state, copied elsewhere, goes on to the same weights
     assert main(moved + _tiny(3)) == 0
-    for stage in ("deposer", "generator", "finetune"):
+    for stage in STAGES:
         assert _steps(elsewhere, stage) == [1, 2, 3]
         here = read_checkpoint(run / stage / "last.pt")["generator"]
         there = read_checkpoint(elsewhere / stage / "last.pt")["generator"]
