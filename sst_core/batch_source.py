@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import torch
 
-from sst_core.batches import Batch, cut_batch, whole_inputs
+from sst_core.batches import Batch, cut_batch, deposed_identities, whole_inputs
 from sst_core.corpus import Corpus, Triplets
 from sst_core.geometry import mesh_edges
 from sst_core.train_config import TrainConfig
@@ -55,7 +55,7 @@ def on_meshing(triplets: Triplets, corpus_faces, meshing, mapped: bool = False) 
     ``mapped``: where it can (:func:`sst_core.foreign.through_map`), the poses' neutral
     meshes are resampled with them (the corpus's true ones, which the fit mapped back
     stands in for, as on anny's topology); the caller has de-posed the identities on
-    anny's topology first (:meth:`BatchSource.deposed`).
+    anny's topology first (:func:`sst_core.batches.deposed_identities`).
     """
     from sst_core.meshing import resample
 
@@ -177,8 +177,8 @@ class BatchSource:
         if cfg.task != "depose" and cfg.meshing_share and self.rng.random() < cfg.meshing_share:
             meshing, mesh_faces, edges, weights = self.meshing(int(self.rng.integers(cfg.meshings)))
             mapped = bool(cfg.mapped_share) and self.rng.random() < cfg.mapped_share
-            if mapped:
-                triplets = self.deposed(triplets, depose)
+            if mapped:  # de-posed on anny's topology, as inference does through the map
+                triplets = deposed_identities(triplets, self.faces, depose)
             triplets = on_meshing(triplets, self.corpus.faces, meshing, mapped)
             faces = mesh_faces if self.faces is not None else None
         whole = whole_inputs(triplets, faces, self.base, depose, weights)
@@ -196,20 +196,6 @@ class BatchSource:
             weights = meshing.vertex_weights()
             self._meshings[index] = (meshing, faces, mesh_edges(meshing.faces), weights)
         return self._meshings[index]
-
-    def deposed(self, triplets: Triplets, depose) -> Triplets:
-        """``triplets`` with their posed identities de-posed (``depose``) on anny's topology.
-
-        As inference de-poses an identity through its template's registration: on
-        anny's topology, before the meshes go back to the template.
-        """
-        posed = np.asarray(triplets.identity_motion) >= 0
-        if depose is None or not posed.any():
-            return triplets
-        identity = triplets.identity.clone()
-        identity[torch.as_tensor(posed)] = depose(identity[torch.as_tensor(posed)], self.faces)
-        motion = np.where(posed, -1, np.asarray(triplets.identity_motion))
-        return dataclasses.replace(triplets, identity=identity, identity_motion=motion)
 
     def deposing(self, triplets: Triplets) -> Triplets:
         """Triplets of the de-posing task (``TrainConfig.task``) from posed identities."""

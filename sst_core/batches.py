@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import torch
 
 from sst_core.corpus import Triplets
@@ -54,6 +55,22 @@ class WholeBatch:
     gt: torch.Tensor  # (B, V, 3)
 
 
+def deposed_identities(triplets: Triplets, faces, depose) -> Triplets:
+    """``triplets`` with their posed identities de-posed, then counted as neutral.
+
+    A posed identity has ``identity_motion >= 0``; ``depose(identities, faces)`` de-poses
+    them and their ``identity_motion`` becomes -1. ``depose`` None: ``triplets`` as given.
+    """
+    posed = np.asarray(triplets.identity_motion) >= 0
+    if depose is None or not posed.any():
+        return triplets
+    rows = torch.as_tensor(posed)
+    identity = triplets.identity.clone()
+    identity[rows] = depose(identity[rows], faces)
+    motion = np.where(posed, -1, triplets.identity_motion)
+    return dataclasses.replace(triplets, identity=identity, identity_motion=motion)
+
+
 def whole_inputs(
     triplets: Triplets, faces=None, base=None, depose=None, weights=None
 ) -> WholeBatch:
@@ -65,11 +82,7 @@ def whole_inputs(
     meshing of anny, :meth:`sst_core.meshing.Meshing.vertex_weights`), as inference
     reads that template.
     """
-    given = triplets.identity
-    posed = torch.as_tensor(triplets.identity_motion >= 0)
-    if depose is not None and bool(posed.any()):
-        given = given.clone()
-        given[posed] = depose(given[posed], faces)
+    given = deposed_identities(triplets, faces, depose).identity
     if weights is not None:
         weights = torch.as_tensor(weights, dtype=given.dtype)
     id_frame = identity_frame(given, weights)

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from sst_core.batch_source import BatchSource
+from sst_core.batches import deposed_identities
 from sst_core.body import Identity, get_body
 from sst_core.builds import RANGES, Build, build_offsets, eval_builds, random_build, with_builds
 from sst_core.corpus import Corpus
@@ -150,7 +151,7 @@ def test_a_mapped_meshing_batch_reads_the_poses_neutral_meshes(tiny_corpus, tmp_
     again = source()
     t = corpus.sample("train", 2, again.rng, 1.0, config.random_share, 0.0)
     m = drawn.meshing(0)[0]
-    want = again.deposed(t, again.depose).identity if mapped else t.identity
+    want = deposed_identities(t, again.faces, again.depose).identity if mapped else t.identity
     want = resample(want, corpus.faces, m.face_index, m.weights)
 
     def distances(x):
