@@ -11,6 +11,9 @@ scan's, a character's) gets both through a registration of anny to its identity
 - **de-posing** (:func:`through_map`, :func:`rest_through_map`): anny fitted to a mesh
   resampled onto its topology, the fit's neutral mesh mapped back, for the identity and the
   moving body, where the fit comes close enough;
+- **bones** (:func:`template_bones`): where it does not, anny's skinning weights carried onto
+  the template, so that the base reads each bone's rotation from the identity to the pose
+  rather than each 1-ring's, which would carry the moving body's build;
 - **or the whole transfer on anny's topology** (:func:`through_anny`, ``--via-anny``).
 """
 
@@ -76,6 +79,25 @@ def through_map(template: TemplateMap, meshes: np.ndarray, faces, every: bool = 
         elif every:
             return None
     return np.stack(out) if out else None
+
+
+def template_bones(template: TemplateMap) -> np.ndarray:
+    """The skinning weights of anny at each vertex of the template, ``(V, J)`` float64.
+
+    Each vertex takes the weights of its point of anny's surface (the registration's
+    barycentric coordinates), its row normalised to sum to 1: which of anny's bones move it.
+    """
+    from sst_core.body import get_body
+    from sst_core.surface import interpolate
+
+    body = get_body(template.topology)
+    index = body.model.vertex_bone_indices.long()  # (A, K)
+    weight = body.model.vertex_bone_weights.double()  # (A, K)
+    dense = torch.zeros(len(index), body.n_bones, dtype=torch.float64)
+    dense = dense.scatter_add_(1, index, weight).numpy()  # (A, J)
+    bones = interpolate(dense, template.anny_faces, template.from_face, template.from_bary)
+    bones = np.clip(bones, 0.0, None)
+    return bones / bones.sum(axis=1, keepdims=True)
 
 
 def template_weights(template: TemplateMap, identity: torch.Tensor, faces) -> torch.Tensor:

@@ -219,8 +219,9 @@ class BaseResidual(Deposing, Generator):
 
     @torch.no_grad()
     def with_base(
-        self, pose: torch.Tensor, identity: torch.Tensor, faces, rest=None, learnt=None
-    ) -> torch.Tensor:
+        self, pose: torch.Tensor, identity: torch.Tensor, faces, rest=None, learnt=None,
+        bones=None,
+    ) -> torch.Tensor:  # fmt: skip
         """Append the base to canonical pose inputs.
 
         Parameters
@@ -238,6 +239,10 @@ class BaseResidual(Deposing, Generator):
         learnt : callable, optional
             The :attr:`deposer` network, run (:meth:`depose`'s ``learnt``), where
             :meth:`deposed_pose` needs it.
+        bones : np.ndarray, optional
+            ``(V, J)`` skinning weights (a foreign template's, :func:`sst_core.foreign.
+            template_bones`): where the rotations come from the identity, they are fitted
+            per bone (:func:`sst_core.rotation_transfer.bone_rotations`).
 
         Returns
         -------
@@ -260,7 +265,8 @@ class BaseResidual(Deposing, Generator):
             )
         elif self.config.base_rotations != "identity":
             rest = self.deposed_pose(posed, faces, learnt)
-        base, rot = transfer(ident, posed, rotations=True, rest=rest)
+        bones = bones if rest is None else None  # a neutral mesh of the pose needs no bones
+        base, rot = transfer(ident, posed, rotations=True, rest=rest, bones=bones)
         base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
         rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
         inputs = torch.cat([pose, base, vertex_normals(base, faces), rot], dim=-1)

@@ -74,6 +74,7 @@ class RotationTransfer:
         rotations: bool = False,
         iterations: int = 1,
         rest: np.ndarray | None = None,
+        bones: np.ndarray | None = None,
     ):
         """The identity ``(B or 1, V, 3)`` turned into each pose ``(B, V, 3)``.
 
@@ -84,6 +85,8 @@ class RotationTransfer:
         (``(B or 1, V, 3)``) reads the first rotations from its 1-rings instead of the
         identity's: the posed body's own rest shape gives the pose's rotations free of
         the two bodies' difference in shape (``bench/bench_base.py`` measures that too).
+        ``bones`` (``(V, J)``, each row a vertex's skinning weights over ``J`` bones) fits
+        the first rotations per bone instead of per 1-ring (:func:`bone_rotations`).
         """
         if iterations < 1:
             raise ValueError(f"iterations must be at least 1, got {iterations}")
@@ -101,9 +104,45 @@ class RotationTransfer:
             f = read if step == 0 else e  # (B, H, 3)
             outer = (f[..., :, None] * d[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
             cov = (self.gather @ outer).reshape(n, b, 3, 3).transpose(1, 0, 2, 3)  # (B, V, 3, 3)
-            rot = best_rotations(cov)  # (B, V, 3, 3)
+            if step == 0 and bones is not None:
+                rot = bone_rotations(cov, bones)  # (B, V, 3, 3)
+            else:
+                rot = best_rotations(cov)  # (B, V, 3, 3)
             r = np.einsum("bhij,bhj->hbi", rot[:, self.src], e).reshape(h, 3 * b)  # R_src e
             rhs = self.d_t @ r + self.lam * s.transpose(1, 0, 2).reshape(n, 3 * b)
             x = self.solve(rhs).reshape(n, b, 3).transpose(1, 0, 2)  # (B, V, 3)
         x[..., 2] += (s[..., 2].min(axis=1) - x[..., 2].min(axis=1))[:, None]
         return (x, rot) if rotations else x
+
+
+def bone_rotations(covariance: np.ndarray, bones: np.ndarray) -> np.ndarray:
+    """Each vertex's rotation blended from rigid fits of the bones it is skinned to.
+
+    A 1-ring's rotation from one body to another carries their difference in build (a belly
+    turns the surface under it), which the base then passes on; a bone's rotation, fitted
+    over all the vertices it moves, is the pose's alone. Each bone's covariance is the sum of
+    its vertices' 1-ring covariances weighted by their skinning weights, its rotation the
+    best one for it (Kabsch), and each vertex's rotation the best one for its weights' blend
+    of its bones' rotations, so that it changes across a joint as the skinning does.
+
+    Parameters
+    ----------
+    covariance : np.ndarray
+        ``(B, V, 3, 3)`` 1-ring covariances (:func:`sst_core.arap.best_rotations`'s).
+    bones : np.ndarray
+        ``(V, J)`` skinning weights, each row summing to 1.
+
+    Returns
+    -------
+    np.ndarray
+        ``(B, V, 3, 3)`` proper rotations.
+    """
+    weights = np.asarray(bones, dtype=np.float64)
+    used = np.flatnonzero(weights.max(axis=0) > 0)  # bones that move some vertex
+    weights = weights[:, used]  # (V, J')
+    b, n = covariance.shape[:2]
+    per_bone = weights.T @ covariance.reshape(b, n, 9)  # (B, J', 9)
+    turns = best_rotations(per_bone.reshape(b, -1, 3, 3))  # (B, J', 3, 3)
+    # the best rotation for sum_j w_j R_j maximises trace(R C) with C = sum_j w_j R_j^T
+    blend = weights @ turns.transpose(0, 1, 3, 2).reshape(b, -1, 9)  # (B, V, 9)
+    return best_rotations(blend.reshape(b, n, 3, 3))

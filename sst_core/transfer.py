@@ -37,6 +37,7 @@ from sst_core.checkpoint import load_checkpoint
 from sst_core.foreign import (
     foreign_template,
     rest_through_map,
+    template_bones,
     template_weights,
     through_anny,
     through_map,
@@ -97,9 +98,11 @@ class PreparedIdentity:
     network : NetworkSubset or None
         The vertices the network reads, on a mesh denser than
         :data:`~sst_core.inference.NETWORK_VERTICES`; None: all of them.
-    weights, template : torch.Tensor, TemplateMap or None
+    weights, template, bones : torch.Tensor, TemplateMap, np.ndarray or None
         On a template that is not anny's (:mod:`sst_core.foreign`): each vertex's count in
-        the canonical frames ``(V,)``, and anny registered to the template.
+        the canonical frames ``(V,)``, anny registered to the template, and anny's
+        skinning weights carried onto it ``(V, J)``, from which a base that reads the
+        identity's rotations reads them per bone.
     as_given : PreparedIdentity or None
         Where the identity was de-posed through ``template`` (:attr:`deposed`): it prepared
         as given, which :func:`deform_world` reads where the moving body was not.
@@ -114,6 +117,7 @@ class PreparedIdentity:
     network: NetworkSubset | None = None
     weights: torch.Tensor | None = None
     template: TemplateMap | None = None
+    bones: np.ndarray | None = None
     as_given: "PreparedIdentity | None" = None
 
     @property
@@ -160,9 +164,10 @@ def prepare_identity(
     given = identity
     if fit is None:
         fit = getattr(model, "fit_anny", False)
-    weights, original, mapped = None, identity, False
+    weights, bones, original, mapped = None, None, identity, False
     if template is not None:
         weights = template_weights(template, identity, faces)
+        bones = template_bones(template)
         if getattr(model, "reads_base", False) and fit and not neutral:
             neutrals = through_map(template, identity.detach().cpu().numpy(), faces)
             if neutrals is not None:
@@ -177,7 +182,7 @@ def prepare_identity(
     style = None if network is not None else model.style(inputs)  # else the subset's own
     prepared = PreparedIdentity(
         frame, inputs[..., :3], style, faces_t, network=network, weights=weights,
-        template=template,
+        template=template, bones=bones,
     )  # fmt: skip
     if mapped:
         prepared.as_given = prepare_identity(
@@ -310,10 +315,14 @@ def deform_world(
     if getattr(model, "reads_base", False):
         if source is None:  # each frame de-posed on its own
             learnt = deposer_run(model)
-            inputs = model.with_base(inputs, prepared.canonical, prepared.faces, learnt=learnt)
+            inputs = model.with_base(
+                inputs, prepared.canonical, prepared.faces, learnt=learnt, bones=prepared.bones
+            )
         else:
             rest = source.rests(len(pose))
-            inputs = model.with_base(inputs, prepared.canonical, prepared.faces, rest=rest)
+            inputs = model.with_base(
+                inputs, prepared.canonical, prepared.faces, rest=rest, bones=prepared.bones
+            )
     # the fused path computes exactly the deform of the paper's Generator and of the
     # shipped BaseResidual (tested to 1e-5 m), without autograd; other subclasses that
     # override deform (the absolute-output ablation) take their own

@@ -326,7 +326,7 @@ def test_a_posed_mesh_of_the_template_is_de_posed_through_the_map(coarse_registr
 @pytest.mark.slow
 def test_an_identity_de_posed_through_the_map_only_with_its_moving_body(coarse_registration):
     """A moving body whose fit misses gives no neutral mesh; the base then reads the
-    identity's rotations, and reads them from the identity as given, not as mapped."""
+    identity's rotations, from the identity as given, not as mapped, and per bone."""
     import dataclasses
 
     from sst_core.body import Identity, get_body
@@ -363,6 +363,27 @@ def test_an_identity_de_posed_through_the_map_only_with_its_moving_body(coarse_r
         plain = prepare_identity(model, identity, faces, fit=False, template=mapping)
         assert not plain.deposed
         torch.testing.assert_close(got, deform_world(model, frames, plain, source))
+        # its rotations are fitted per bone of anny's carried onto the template
+        per_ring = deform_world(model, frames, dataclasses.replace(plain, bones=None), source)
+        assert (got - per_ring).norm(dim=-1).max() > 0.005
+
+
+@pytest.mark.slow
+def test_template_bones_are_anny_s_skinning_carried_through_the_map(coarse_registration):
+    """Registered to a coarse topology of anny's, the carried weights are that topology's own."""
+    from sst_core.body import get_body
+    from sst_core.foreign import template_bones
+
+    mapping, vertices, faces, _ = coarse_registration
+    bones = template_bones(mapping)  # (V, J)
+    coarse = get_body("notoes_collapse10pc")
+    index, weight = coarse.model.vertex_bone_indices.long(), coarse.model.vertex_bone_weights
+    truth = torch.zeros(len(vertices), coarse.n_bones, dtype=torch.float64)
+    truth = truth.scatter_add_(1, index, weight.double()).numpy()
+    assert bones.shape == truth.shape and (bones >= 0).all()
+    np.testing.assert_allclose(bones.sum(axis=1), 1.0)
+    assert (bones.argmax(axis=1) == truth.argmax(axis=1)).mean() > 0.9
+    assert np.abs(bones - truth).sum(axis=1).mean() < 0.1  # of 2 at most
 
 
 @pytest.mark.slow
