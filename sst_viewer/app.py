@@ -104,12 +104,13 @@ def write_outputs(explorer: Explorer, outputs: Outputs) -> list:
     """Write every file of ``outputs`` from one off-screen explorer; returns what was written."""
     n = explorer.state.n_frames
     outputs.check(n)
-    explorer.apply(lambda s: playback.seek(s, current_frame(outputs.frame, n)))
     written = []
-    if outputs.figure is not None:
+    if outputs.figure is not None:  # its own frames alone are computed and drawn
         written.append(export.save_figure(
             explorer, figure_frames(outputs.frames, n), outputs.figure, force=outputs.force
         ))
+    if outputs.turntable is not None or outputs.video is not None:
+        explorer.apply(lambda s: playback.seek(s, current_frame(outputs.frame, n)))
     if outputs.turntable is not None:
         written.append(
             export.export_video(

@@ -143,6 +143,18 @@ def test_offscreen_figure_transfers_only_the_frames_it_draws(tiny_example, tiny_
     assert data.methods[0].verts.n_ready == 1 and data.inputs.poses.n_ready == 2
     assert data.inputs.poses.is_ready(0) and data.inputs.poses.is_ready(2)
     assert len(_frames_computed(cache)) == 1
+    # drawing and writing the figure computes no other frame (not the turntable's middle one)
+    from sst_viewer.config import ViewerConfig
+    from sst_viewer.scene import Explorer
+
+    first = app.Outputs(figure=tmp_path / "f.png", frames="0")
+    explorer = Explorer(data, ViewerConfig(), off_screen=True)  # it opens on frame 0
+    try:
+        app.write_outputs(explorer, first)
+    finally:
+        explorer.close()
+    verts = data.methods[0].verts
+    assert first.figure.is_file() and verts.n_ready == 2 and verts.is_ready(0)
     # the cache entry is reused by a second session
     again = app.load_data(tiny_example.identity, tiny_example.seq, tiny_example.gt,
                           methods=[MethodSpec("tiny", checkpoint=tiny_checkpoint)],
