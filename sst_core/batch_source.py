@@ -20,6 +20,7 @@ import torch
 
 from sst_core.batches import Batch, cut_batch, deposed_identities, whole_inputs
 from sst_core.corpus import Corpus, Triplets
+from sst_core.foreign import skinning_at
 from sst_core.geometry import mesh_edges
 from sst_core.train_config import TrainConfig
 from sst_core.transfer import deposer_run
@@ -124,6 +125,7 @@ class BatchSource:
         self._next = None  # the batch drawn ahead, a future
         self._pending = None  # the draw state before it
         self._meshings = {}  # index into MESHING_DENSITIES -> (Meshing, faces, edges, weights)
+        self._bones = {}  # index into MESHING_DENSITIES -> anny's skinning weights (W, J)
 
     def next(self) -> Batch:
         """The next step's batch (and, drawing ahead, the one after it started)."""
@@ -173,16 +175,27 @@ class BatchSource:
         if self.true_rests:
             rest = self.corpus.neutral(triplets.source, triplets.source_builds)
             triplets = dataclasses.replace(triplets, pose_rest=rest.to(triplets.pose.dtype))
-        faces, edges, weights = self.faces, self.edges, None
+        faces, edges, weights, bones = self.faces, self.edges, None, None
         if cfg.task != "depose" and cfg.meshing_share and self.rng.random() < cfg.meshing_share:
-            meshing, mesh_faces, edges, weights = self.meshing(int(self.rng.integers(cfg.meshings)))
+            index = int(self.rng.integers(cfg.meshings))
+            meshing, mesh_faces, edges, weights = self.meshing(index)
             mapped = bool(cfg.mapped_share) and self.rng.random() < cfg.mapped_share
             if mapped:  # de-posed on anny's topology, as inference does through the map
                 triplets = deposed_identities(triplets, self.faces, depose)
+            elif cfg.meshing_bones:  # as inference reads a template anny does not fit
+                bones = self.meshing_bones(index)
             triplets = on_meshing(triplets, self.corpus.faces, meshing, mapped)
             faces = mesh_faces if self.faces is not None else None
-        whole = whole_inputs(triplets, faces, self.base, depose, weights)
+        whole = whole_inputs(triplets, faces, self.base, depose, weights, bones)
         return (whole, edges) if with_edges else whole
+
+    def meshing_bones(self, index: int) -> np.ndarray:
+        """The skinning weights of anny at each vertex of training meshing ``index``, ``(W, J)``."""
+        if index not in self._bones:
+            meshing = self.meshing(index)[0]
+            self._bones[index] = skinning_at(self.corpus.config.topology, self.corpus.faces,
+                                             meshing.face_index, meshing.weights)  # fmt: skip
+        return self._bones[index]
 
     def meshing(self, index: int) -> tuple:
         """Training meshing ``index``: ``(Meshing, faces (F, 3), edges (E, 2), weights (W,))``."""

@@ -72,7 +72,7 @@ def deposed_identities(triplets: Triplets, faces, depose) -> Triplets:
 
 
 def whole_inputs(
-    triplets: Triplets, faces=None, base=None, depose=None, weights=None
+    triplets: Triplets, faces=None, base=None, depose=None, weights=None, bones=None
 ) -> WholeBatch:
     """The canonical frames, normals, de-posed identities and base of :func:`make_batch`.
 
@@ -80,7 +80,8 @@ def whole_inputs(
     poses' own neutral meshes) rather than de-posing the poses. ``weights`` ``(V,)``:
     each vertex's count in the canonical frames (:mod:`sst_core.frames`; another
     meshing of anny, :meth:`sst_core.meshing.Meshing.vertex_weights`), as inference
-    reads that template.
+    reads that template. ``bones`` ``(V, J)``: skinning weights from which a base with no
+    ``pose_rest`` reads the identity's rotations per bone (``with_base``'s ``bones``).
     """
     given = deposed_identities(triplets, faces, depose).identity
     if weights is not None:
@@ -93,7 +94,8 @@ def whole_inputs(
         rest = identity_frame(triplets.pose_rest, weights).to_canonical(triplets.pose_rest)
         pose = base(pose, identity[..., :3], faces, rest=rest)
     elif base is not None:
-        pose = base(pose, identity[..., :3], faces)
+        options = {} if bones is None else {"bones": bones}
+        pose = base(pose, identity[..., :3], faces, **options)
     return WholeBatch(pose, identity, frame.to_canonical(triplets.gt))
 
 

@@ -85,17 +85,33 @@ def template_bones(template: TemplateMap) -> np.ndarray:
     """The skinning weights of anny at each vertex of the template, ``(V, J)`` float64.
 
     Each vertex takes the weights of its point of anny's surface (the registration's
-    barycentric coordinates), its row normalised to sum to 1: which of anny's bones move it.
+    barycentric coordinates, :func:`skinning_at`): which of anny's bones move it.
+    """
+    return skinning_at(template.topology, template.anny_faces, template.from_face,
+                       template.from_bary)  # fmt: skip
+
+
+def skinning_at(topology: str, faces, face, bary) -> np.ndarray:
+    """The skinning weights of anny at points of its surface, ``(N, J)`` float64, rows summing to 1.
+
+    Parameters
+    ----------
+    topology : str
+        anny's topology whose surface the points are on.
+    faces : array-like
+        Its triangles ``(F, 3)``.
+    face, bary : array-like
+        The points: a face each ``(N,)`` and barycentric weights on its corners ``(N, 3)``.
     """
     from sst_core.body import get_body
     from sst_core.surface import interpolate
 
-    body = get_body(template.topology)
+    body = get_body(topology)
     index = body.model.vertex_bone_indices.long()  # (A, K)
     weight = body.model.vertex_bone_weights.double()  # (A, K)
     dense = torch.zeros(len(index), body.n_bones, dtype=torch.float64)
     dense = dense.scatter_add_(1, index, weight).numpy()  # (A, J)
-    bones = interpolate(dense, template.anny_faces, template.from_face, template.from_bary)
+    bones = interpolate(dense, np.asarray(faces), np.asarray(face), np.asarray(bary))
     bones = np.clip(bones, 0.0, None)
     return bones / bones.sum(axis=1, keepdims=True)
 

@@ -84,6 +84,11 @@ class TrainConfig:
         fits through its registration (:func:`sst_core.batch_source.on_meshing`'s
         ``mapped``: the poses' neutral meshes resampled with them, the identities
         de-posed on anny's topology first) rather than the identity's rotations.
+    meshing_bones : bool
+        The other meshing batches read the identity's rotations per bone (anny's skinning
+        weights at each vertex of the meshing, from its barycentric coordinates), as
+        inference does on a template anny is registered to but does not fit
+        (:func:`sst_core.rotation_transfer.bone_rotations`); False: per 1-ring.
     meshings : int
         How many training meshings (:data:`sst_core.batch_source.MESHING_DENSITIES`).
     normals : bool
@@ -158,6 +163,7 @@ class TrainConfig:
     build_share: float = 0.0
     meshing_share: float = 0.0
     mapped_share: float = 0.0
+    meshing_bones: bool = False
     meshings: int = 6
     normals: bool = True
     base_rotations: str = "identity"

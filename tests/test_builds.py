@@ -162,6 +162,38 @@ def test_a_mapped_meshing_batch_reads_the_poses_neutral_meshes(tiny_corpus, tmp_
                                atol=1e-5, rtol=0)  # fmt: skip
 
 
+def test_a_meshing_batch_reads_its_rotations_per_bone_with_meshing_bones(tiny_corpus, tmp_path):
+    """``meshing_bones``: a meshing batch that is not mapped reads the identity's rotations per
+    bone of anny's skinning at the meshing's vertices, as inference does where anny does not
+    fit; the same triplets and frames as per 1-ring, only the base differs."""
+    from sst_core.rotation_transfer import RotationTransfer
+
+    corpus = Corpus(tiny_corpus)
+    wholes = {}
+    for bones in (False, True):
+        config = _config(tiny_corpus, tmp_path, meshing_share=1.0, meshings=1,
+                         identity_posed=0.0, base_rotations="fitted", deposer="given",
+                         meshing_bones=bones)  # fmt: skip
+        source = BatchSource(config, corpus, _fitted_model(), torch.device("cpu"), 0,
+                             torch.Generator().manual_seed(0))  # fmt: skip
+        wholes[bones] = source.draw_whole()
+    weights = source.meshing_bones(0)  # (W, J)
+    meshing = source.meshing(0)[0]
+    assert weights.shape == (meshing.n_vertices, get_body(corpus.config.topology).n_bones)
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0)
+    plain, per_bone = wholes[False], wholes[True]
+    torch.testing.assert_close(per_bone.identity, plain.identity)
+    torch.testing.assert_close(per_bone.pose[..., :6], plain.pose[..., :6])  # the pose itself
+    assert (per_bone.pose[..., -1] == 1.0).all()  # still the identity's rotations
+    # the base (channels 6:9) is the rotation transfer per bone of the canonical meshes
+    transfer = RotationTransfer(meshing.faces, meshing.n_vertices)
+    identity = per_bone.identity[..., :3].double().numpy()
+    posed = per_bone.pose[..., :3].double().numpy()
+    want = transfer(identity, posed, bones=weights)
+    np.testing.assert_allclose(per_bone.pose[..., 6:9].numpy(), want, atol=1e-5)
+    assert np.abs(plain.pose[..., 6:9].numpy() - want).max() > 1e-3
+
+
 def test_a_run_with_builds_and_meshings_resumes_exactly(tiny_corpus, tmp_path):
     cfg = dict(build_share=0.5, meshing_share=0.5, meshings=2, steps=4, ckpt_every=2)
     straight = tmp_path / "straight"
