@@ -11,7 +11,7 @@ Side by side in one run, with the shipped model and with its base alone (every h
 
 Run::
 
-    python bench/bench_bones.py --corpus CORPUS [--triplets 12] [--external DIR]
+    python bench/bench_bones.py --corpus CORPUS [--triplets 12] [--external DIR] [--checkpoint CKPT]
 """
 
 from __future__ import annotations
@@ -24,15 +24,16 @@ import numpy as np
 import torch
 
 from sst_core import external
+from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.foreign import foreign_template
 from sst_core.heldout import foreign_triplets
-from sst_core.transfer import deform_world, load_pretrained, prepare_identity, prepare_source
+from sst_core.transfer import deform_world, prepare_identity, prepare_source, pretrained_path
 
 
-def base_alone():
-    """The shipped model with every head zeroed: it answers its base."""
-    model = load_pretrained()
+def base_alone(checkpoint):
+    """The model with every head zeroed: it answers its base."""
+    model = load_checkpoint(checkpoint)
     with torch.no_grad():
         for layer in (model.head, model.placement[-1], model.anchor):
             layer.weight.zero_()
@@ -106,11 +107,14 @@ def main(argv=None) -> int:
     p.add_argument("--triplets", type=int, default=12)
     p.add_argument("--external", default=str(external.default_root()))
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--checkpoint", default=str(pretrained_path()), help="default: shipped")
+    p.add_argument("--no-floor", action="store_true", help="skip the ground truth's angles")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     corpus = Corpus(args.corpus)
-    models = {"model": load_pretrained(), "base alone": base_alone()}
-    normal_floor(corpus)
+    models = {"model": load_checkpoint(args.checkpoint), "base alone": base_alone(args.checkpoint)}
+    if not args.no_floor:
+        normal_floor(corpus)
     smpl(models, args.external)
     foreign(models, corpus, args.triplets)
     return 0
