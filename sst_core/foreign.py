@@ -19,6 +19,7 @@ scan's, a character's) gets both through a registration of anny to its identity
 
 from __future__ import annotations
 
+import hashlib
 import sys
 
 import numpy as np
@@ -81,14 +82,27 @@ def through_map(template: TemplateMap, meshes: np.ndarray, faces, every: bool = 
     return np.stack(out) if out else None
 
 
+BONES_KEPT = 4  # template_bones keeps the weights of this many templates
+
+
 def template_bones(template: TemplateMap) -> np.ndarray:
     """The skinning weights of anny at each vertex of the template, ``(V, J)`` float64.
 
     Each vertex takes the weights of its point of anny's surface (the registration's
-    barycentric coordinates, :func:`skinning_at`): which of anny's bones move it.
+    barycentric coordinates, :func:`skinning_at`): which of anny's bones move it. Kept for
+    the last :data:`BONES_KEPT` templates (an identity, its mirror image and the identity as
+    given read the same ones).
     """
-    return skinning_at(template.topology, template.anny_faces, template.from_face,
-                       template.from_bary)  # fmt: skip
+    face, bary = np.ascontiguousarray(template.from_face), np.ascontiguousarray(template.from_bary)
+    key = (template.topology, hashlib.sha1(face.tobytes() + bary.tobytes()).hexdigest())
+    if key not in _bones_kept:
+        if len(_bones_kept) >= BONES_KEPT:
+            _bones_kept.pop(next(iter(_bones_kept)))
+        _bones_kept[key] = skinning_at(template.topology, template.anny_faces, face, bary)
+    return _bones_kept[key]
+
+
+_bones_kept: dict = {}  # (anny's topology, the map's points) -> (V, J)
 
 
 def skinning_at(topology: str, faces, face, bary) -> np.ndarray:

@@ -137,12 +137,10 @@ def bone_rotations(covariance: np.ndarray, bones: np.ndarray) -> np.ndarray:
     np.ndarray
         ``(B, V, 3, 3)`` proper rotations.
     """
-    weights = np.asarray(bones, dtype=np.float64)
-    used = np.flatnonzero(weights.max(axis=0) > 0)  # bones that move some vertex
-    weights = weights[:, used]  # (V, J')
+    weights = np.asarray(bones, dtype=np.float64)  # a bone that moves none: weighted 0
     b, n = covariance.shape[:2]
-    per_bone = weights.T @ covariance.reshape(b, n, 9)  # (B, J', 9)
-    turns = best_rotations(per_bone.reshape(b, -1, 3, 3))  # (B, J', 3, 3)
+    per_bone = weights.T @ covariance.reshape(b, n, 9)  # (B, J, 9)
+    turns = best_rotations(per_bone.reshape(b, -1, 3, 3))  # (B, J, 3, 3)
     # the best rotation for sum_j w_j R_j maximises trace(R C) with C = sum_j w_j R_j^T
     blend = weights @ turns.transpose(0, 1, 3, 2).reshape(b, -1, 9)  # (B, V, 9)
     return best_rotations(blend.reshape(b, n, 3, 3))
