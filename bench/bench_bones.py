@@ -48,7 +48,7 @@ def run(model, identity, frames, faces, template, per_bone: bool) -> np.ndarray:
     with torch.no_grad():
         prepared = prepare_identity(model, ident, faces, fit=False, template=template)
         if not per_bone:
-            prepared = dataclasses.replace(prepared, bones=None)
+            prepared = dataclasses.replace(prepared, template=None)  # no bones
         source = prepare_source(model, poses[:1], prepared, fit=False)
         return deform_world(model, poses, prepared, source).numpy()
 

@@ -94,8 +94,7 @@ def whole_inputs(
         rest = identity_frame(triplets.pose_rest, weights).to_canonical(triplets.pose_rest)
         pose = base(pose, identity[..., :3], faces, rest=rest)
     elif base is not None:
-        options = {} if bones is None else {"bones": bones}
-        pose = base(pose, identity[..., :3], faces, **options)
+        pose = base(pose, identity[..., :3], faces, bones=bones)
     return WholeBatch(pose, identity, frame.to_canonical(triplets.gt))
 
 

@@ -26,6 +26,7 @@ says (the explorer's live preview does).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from importlib import resources
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -98,11 +99,9 @@ class PreparedIdentity:
     network : NetworkSubset or None
         The vertices the network reads, on a mesh denser than
         :data:`~sst_core.inference.NETWORK_VERTICES`; None: all of them.
-    weights, template, bones : torch.Tensor, TemplateMap, np.ndarray or None
+    weights, template : torch.Tensor, TemplateMap or None
         On a template that is not anny's (:mod:`sst_core.foreign`): each vertex's count in
-        the canonical frames ``(V,)``, anny registered to the template, and anny's
-        skinning weights carried onto it ``(V, J)``, from which a base that reads the
-        identity's rotations reads them per bone.
+        the canonical frames ``(V,)``, and anny registered to the template.
     as_given : PreparedIdentity or None
         Where the identity was de-posed through ``template`` (:attr:`deposed`): it prepared
         as given, which :func:`deform_world` reads where the moving body was not.
@@ -117,8 +116,16 @@ class PreparedIdentity:
     network: NetworkSubset | None = None
     weights: torch.Tensor | None = None
     template: TemplateMap | None = None
-    bones: np.ndarray | None = None
     as_given: "PreparedIdentity | None" = None
+
+    @functools.cached_property
+    def bones(self) -> np.ndarray | None:
+        """The skinning weights of anny carried onto ``template`` ``(V, J)``, or None without one.
+
+        A base that reads the identity's rotations reads them per bone from these
+        (:func:`sst_core.foreign.template_bones`).
+        """
+        return None if self.template is None else template_bones(self.template)
 
     @property
     def deposed(self) -> bool:
@@ -164,10 +171,9 @@ def prepare_identity(
     given = identity
     if fit is None:
         fit = getattr(model, "fit_anny", False)
-    weights, bones, original, mapped = None, None, identity, False
+    weights, original, mapped = None, identity, False
     if template is not None:
         weights = template_weights(template, identity, faces)
-        bones = template_bones(template)
         if getattr(model, "reads_base", False) and fit and not neutral:
             neutrals = through_map(template, identity.detach().cpu().numpy(), faces)
             if neutrals is not None:
@@ -182,7 +188,7 @@ def prepare_identity(
     style = None if network is not None else model.style(inputs)  # else the subset's own
     prepared = PreparedIdentity(
         frame, inputs[..., :3], style, faces_t, network=network, weights=weights,
-        template=template, bones=bones,
+        template=template,
     )  # fmt: skip
     if mapped:
         prepared.as_given = prepare_identity(

@@ -364,7 +364,7 @@ def test_an_identity_de_posed_through_the_map_only_with_its_moving_body(coarse_r
         assert not plain.deposed
         torch.testing.assert_close(got, deform_world(model, frames, plain, source))
         # its rotations are fitted per bone of anny's carried onto the template
-        per_ring = deform_world(model, frames, dataclasses.replace(plain, bones=None), source)
+        per_ring = deform_world(model, frames, dataclasses.replace(plain, template=None), source)
         assert (got - per_ring).norm(dim=-1).max() > 0.005
 
 
