@@ -29,6 +29,7 @@ from sst_core.checkpoint import load_checkpoint
 from sst_core.corpus import Corpus
 from sst_core.fitting import fit_anny
 from sst_core.frames import identity_frame
+from sst_core.transfer import deposer_run
 
 
 def _canonical_rmse(a, b) -> float:
@@ -57,15 +58,16 @@ def main() -> None:
     for k in range(args.count):
         cases.append(("random pose", random.pose[k], int(random.source[k])))
     fit_anny(cases[0][1].numpy(), corpus.config.topology, 5, 5)  # warm-up: builds anny's rig
+    learnt_run = deposer_run(model)
     with torch.no_grad():
-        model.depose(cases[0][1][None], faces, ramp=False)
+        model.depose(cases[0][1][None], faces, ramp=False, learnt=learnt_run)
     rows = {"learnt": [], "fit": []}
     print(f"{'mesh':<16} {'body':<10} {'learnt mm':>9} {'s':>6} {'fit mm':>8} {'s':>6}")
     for kind, mesh, body in cases:
         truth = corpus.neutral([body])[0].numpy()
         start = time.perf_counter()
         with torch.no_grad():
-            learnt = model.depose(mesh[None], faces, ramp=False)[0].numpy()
+            learnt = model.depose(mesh[None], faces, ramp=False, learnt=learnt_run)[0].numpy()
         learnt_s = time.perf_counter() - start
         start = time.perf_counter()
         fitted = fit_anny(mesh.numpy(), corpus.config.topology).neutral

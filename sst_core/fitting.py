@@ -14,7 +14,9 @@ can do better: fit anny's build and pose to the mesh, then undo the fitted skinn
 2. **The pose.** Each bone's rotation from rest, in world axes, and the root's position
    are fitted to the whole mesh with the phenotype of step 1, starting from each bone's
    rigid fit (anny's ``world-orient`` parameterisation: a bone's head follows its parent,
-   so the skeleton stays joined). The error is squared at first, then robust (Cauchy,
+   so the skeleton stays joined), the phenotype with them, by Levenberg-Marquardt
+   (:func:`_pose_fit`, to its minimum: an undressed anny body comes back within a
+   micrometre). The error is squared at first, then robust (Cauchy,
    :data:`ROBUST_SCALE_M`), so that garments and local changes, which anny's
    parameters do not hold, pull the pose less.
 3. **The neutral mesh.** Each vertex's blended skinning transform is inverted and applied
@@ -57,10 +59,13 @@ ROBUST_SCALE_M = 0.01
 BUILD_STARTS, BUILD_PROBE, BUILD_KEPT, BUILD_SEED = 8, 10, 2, 20261221
 FIT_EVERY = 3  # the pose is fitted on every third vertex; the inversion uses all of them
 FITS_KEPT = 16  # fit_anny_kept keeps this many fits, found again by the mesh's bytes
-# a fit that starts from an earlier fit's parameters (a sequence's previous frame) skips
-# the build and the per-bone rigid fits and runs this many squared-error iterations, then
-# half as many robust ones (against pose_iterations from scratch): see fit_anny's start
-WARM_ITERATIONS = 100
+# step 2's Levenberg-Marquardt (_pose_fit): its first damping (times the normal equations'
+# diagonal), the factor a refused step grows it by and an accepted one shrinks it by, the
+# damping it gives up at, and the relative decrease of the error it stops under; at most
+# LM_STEPS steps of the squared error, then LM_ROBUST_STEPS of the robust one (an undressed
+# anny body takes 5 and 1)
+LM_DAMPING, LM_GROW, LM_MAX_DAMPING, LM_TOLERANCE = 1e-4, 10.0, 1e4, 1e-3
+LM_STEPS, LM_ROBUST_STEPS = 12, 6
 
 
 @dataclasses.dataclass
@@ -228,12 +233,13 @@ class _Rig:
         return _PhenotypeTables(columns, anchors, counts, lows, highs, torch.tensor(pick), order,
                                 constant, factors)  # fmt: skip
 
-    def rest(self, coefficients: torch.Tensor, rows=None) -> tuple:
+    def rest(self, coefficients: torch.Tensor, rows=None, cut=None) -> tuple:
         """Rest vertices (of ``rows``) and bone heads, ``(B, R, 3)`` and ``(B, J, 3)``.
 
-        ``coefficients`` are the phenotype's alone (:meth:`coefficients`).
+        ``coefficients`` are the phenotype's alone (:meth:`coefficients`); ``cut``: what
+        :meth:`_rows` gives for ``rows``, given in its place (inside ``torch.func``).
         """
-        template, shapes, _ = self._rows(rows)
+        template, shapes, _ = self._rows(rows) if cut is None else cut
         b = coefficients.shape[0]
         vertices = template + (coefficients.to(shapes.dtype) @ shapes).reshape(b, -1, 3)
         heads = self.model.template_bone_heads[None] + torch.einsum(
@@ -260,7 +266,7 @@ class _Rig:
             self._cut[key] = (template[None], shapes, weights.contiguous())
         return self._cut[key]
 
-    def skin(self, coefficients, rotations, root, rows) -> tuple:
+    def skin(self, coefficients, rotations, root, rows, cut=None) -> tuple:
         """Posed vertices of ``rows`` and their blended transforms ``[M | t]``, ``(B, R, 3, 4)``.
 
         ``rotations`` ``(B, J, 3, 3)``: each bone's rotation from rest in world axes;
@@ -270,19 +276,44 @@ class _Rig:
         takes it, ``q_c = q_p + D_p (h_c - h_p)``, so every posed head is the root's plus
         the turned rest offsets along its chain, one product with :attr:`path` instead of
         a loop over the chain's levels (the fits evaluate this hundreds of times).
+        ``cut``: as :meth:`rest`'s.
         """
-        rest, heads = self.rest(coefficients, rows)
+        cut = self._rows(rows) if cut is None else cut
+        rest, heads = self.rest(coefficients, cut=cut)
         b = rotations.shape[0]
         offsets = heads - heads[:, self.parents]  # (B, J, 3); the root's is 0
         turned = (rotations[:, self.parents] @ offsets[..., None])[..., 0]  # D_p (h_c - h_p)
         posed_heads = root[:, None] + self.path @ turned  # (B, J, 3)
         shifts = posed_heads - (rotations @ heads[..., None])[..., 0]  # T_c = [D_c | shift]
         transforms = torch.cat([rotations, shifts[..., None]], dim=-1)  # (B, J, 3, 4)
-        weights = self._rows(rows)[2]  # (R, J)
+        weights = cut[2]  # (R, J)
         blend = (weights @ transforms.reshape(b, self.n_bones, 12)).reshape(b, -1, 3, 4)
         # 3x3 by 3 per vertex: products and a sum run faster than a batched matmul
         posed = (blend[..., :3] * rest[..., None, :]).sum(-1) + blend[..., 3]
         return posed, blend
+
+    def lever_arms(self, coefficients, rotations, root, cut) -> tuple:
+        """Posed vertices ``(R, 3)``, their lever arms ``(R, J, 3)`` and weights' sums ``(R,)``.
+
+        One body (``B`` = 1), the rows of ``cut`` (:meth:`_rows`). Bone ``k``'s rotation
+        turned by a small rotation ``t`` in world axes moves vertex ``v`` by ``t x a_vk``:
+        its own part of the vertex, ``w_vk D_k (x_v - h_k)``, and the heads of its
+        children ``c`` carried with it, ``D_k (h_c - h_k)``, each weighted by the vertex's
+        weights on the child's subtree (the other bones keep their world rotations, so
+        the subtree moves rigidly with the child's head). The root's position moves every
+        vertex by the sum of its weights. :func:`_pose_fit` builds its Jacobian from these.
+        """
+        rest, heads = self.rest(coefficients, cut=cut)
+        vertices = self.skin(coefficients, rotations, root, None, cut)[0][0]
+        offsets = heads - heads[:, self.parents]  # (1, J, 3)
+        turned = (rotations[:, self.parents] @ offsets[..., None])[0, ..., 0]  # (J, 3)
+        weights = cut[2]  # (R, J)
+        own = torch.einsum("kij,rkj->rki", rotations[0], rest[0][:, None] - heads[0][None])
+        arms = weights[..., None] * own  # (R, J, 3)
+        subtree = weights @ self.path  # (R, J): each vertex's weight on each subtree
+        carried = subtree[:, 1:, None] * turned[None, 1:]  # child c's head, turned by its parent
+        arms = arms.index_add(1, self.parents[1:], carried)
+        return vertices, arms, weights.sum(-1)
 
 
 @functools.lru_cache(maxsize=3)
@@ -404,21 +435,99 @@ def _initial_pose(rig: _Rig, mesh: torch.Tensor, coefficients: torch.Tensor) -> 
     return roma.rotmat_to_rotvec(rotations), root
 
 
+def _pose_fit(rig: _Rig, target: torch.Tensor, rows: torch.Tensor, start, steps: int,
+              robust: bool) -> tuple:
+    """Step 2: ``(phenotype, rotvecs, root)`` from ``start`` fitted to ``target (R, 3)``.
+
+    Levenberg-Marquardt on every parameter at once: each bone's rotation turned by a
+    small rotation in world axes (:meth:`_Rig.lever_arms` gives its Jacobian), the root
+    moved, the phenotype's Jacobian in forward mode; the damped normal equations solved in
+    float64, a step that does not lower the error taken again with :data:`LM_GROW` times
+    the damping. ``robust``: the Cauchy error of :data:`ROBUST_SCALE_M` (each vertex
+    weighted by its derivative, iteratively reweighted), else the squared error. It stops
+    after ``steps`` steps, where a step lowers the error by less than :data:`LM_TOLERANCE`
+    of it, or where no damping up to :data:`LM_MAX_DAMPING` lowers it: near the minimum,
+    not after a count of iterations, so that two meshes a rounding error apart end about
+    a rounding error apart (L-BFGS's 600 iterations left them 0.1 mm apart).
+    """
+    cut = rig._rows(rows)  # outside torch.func: _rows reads the rows' bytes
+    phenotype, rotvecs, root = (p.detach().float() for p in start)
+    rotations = roma.rotvec_to_rotmat(rotvecs)  # (1, J, 3, 3)
+    n_phenotype, n_bones = phenotype.shape[1], rig.n_bones
+
+    def posed(phenotype, rotations, root):
+        coefficients = rig.coefficients(phenotype.clamp(0, 1))
+        return rig.skin(coefficients, rotations, root, None, cut)[0][0]  # (R, 3)
+
+    def error(residual):
+        squared = residual.double().pow(2).sum(-1)  # (R,) m^2
+        if robust:
+            return float(torch.log1p(squared / ROBUST_SCALE_M**2).sum()), squared
+        return float(squared.sum()), squared
+
+    with torch.no_grad():
+        now, squared = error(posed(phenotype, rotations, root) - target)
+    damping = LM_DAMPING
+    for _ in range(steps):
+        with torch.no_grad():
+            coefficients = rig.coefficients(phenotype.clamp(0, 1))
+            vertices, arms, carried = rig.lever_arms(coefficients, rotations, root, cut)
+        by_build = torch.func.jacfwd(lambda value: posed(value, rotations, root))(phenotype)
+        ax, ay, az = arms.unbind(-1)  # (R, J): d vertex = turn x arm = -[arm]x turn
+        zero = torch.zeros_like(ax)
+        by_turn = torch.stack([zero, az, -ay, -az, zero, ax, ay, -ax, zero], -1)
+        by_turn = by_turn.reshape(-1, n_bones, 3, 3).transpose(1, 2)  # (R, 3, J, 3)
+        by_root = torch.diag_embed(carried[:, None].expand(-1, 3))  # (R, 3, 3)
+        jacobian = torch.cat([by_build.reshape(-1, 3, n_phenotype),
+                              by_turn.reshape(-1, 3, 3 * n_bones), by_root], -1)
+        jacobian = jacobian.reshape(-1, jacobian.shape[-1])  # (3R, P)
+        residual = (vertices - target).reshape(-1)
+        weight = torch.ones_like(residual)
+        if robust:  # d log1p(e / s^2) / de, each vertex's three rows
+            weight = (1.0 / (ROBUST_SCALE_M**2 + squared)).float().repeat_interleave(3)
+        weighted = weight[:, None] * jacobian
+        normal = (weighted.T @ jacobian).double()  # (P, P)
+        gradient = (weighted.T @ residual).double()
+        diagonal = torch.diagonal(normal)
+        diagonal = diagonal.clamp(min=1e-9 * float(diagonal.max()))
+        while damping <= LM_MAX_DAMPING:
+            step = torch.linalg.solve(normal + torch.diag(damping * diagonal), -gradient)
+            build, turn, shift = torch.split(step.float(), [n_phenotype, 3 * n_bones, 3])
+            moved = (
+                (phenotype + build).clamp(0, 1),
+                roma.rotvec_to_rotmat(turn.reshape(1, n_bones, 3)) @ rotations,
+                root + shift,
+            )
+            with torch.no_grad():
+                after, moved_squared = error(posed(*moved) - target)
+            if after < now:
+                break
+            damping *= LM_GROW
+        else:
+            break  # no damping lowers the error: at the minimum
+        (phenotype, rotations, root), lowered = moved, now - after
+        now, squared = after, moved_squared
+        damping = max(damping / LM_GROW, LM_DAMPING)
+        if lowered < LM_TOLERANCE * now:
+            break
+    return phenotype, roma.rotmat_to_rotvec(rotations), root
+
+
 def fit_anny(
     mesh: np.ndarray,
     topology: str,
     build_iterations: int = 100,
-    pose_iterations: int = 400,
+    pose_steps: int = LM_STEPS,
+    robust_steps: int = LM_ROBUST_STEPS,
     start: AnnyFit | None = None,
 ) -> AnnyFit:
     """Fit anny to one posed mesh of its ``topology`` ``(V, 3)``; see the module docstring.
 
     ``start``: the fit of a nearby pose of the same body in the same frame (the previous
     frame of a sequence, both in their canonical frames). Its build and pose are where
-    this fit starts, for :data:`WARM_ITERATIONS` + half as many iterations instead of
-    step 1, the rigid fits and ``pose_iterations`` + half: about 5 times faster, within
-    0.5 mm of the fit from scratch on an undressed body and up to 5 mm on one in a puffer
-    and a skirt, where it settles in another optimum (``bench/bench_fit.py``).
+    step 2 starts, instead of step 1 and the rigid fits (``bench/bench_fit.py`` compares
+    the two). ``pose_steps`` and ``robust_steps``: the most steps of step 2's squared and
+    robust error (:func:`_pose_fit`).
     """
     rig = _rig(topology)
     if not can_fit(topology):
@@ -434,30 +543,14 @@ def fit_anny(
         )
     with torch.enable_grad():
         if start is not None and start.parameters:
-            phenotype, rotvecs, root = (p.detach().clone() for p in start.parameters)
-            pose_iterations = WARM_ITERATIONS
+            parameters = tuple(p.detach().clone() for p in start.parameters)
         else:
             phenotype = _fit_phenotype(rig, given, build_iterations)
-            rotvecs, root = _initial_pose(rig, given, rig.coefficients(phenotype))
-        rows = torch.arange(0, len(given), FIT_EVERY)
-        target = given[rows]
-        value = phenotype.clone().requires_grad_(True)
-        rotvecs.requires_grad_(True)
-        root.requires_grad_(True)
-
-        def error():
-            coefficients = rig.coefficients(value.clamp(0, 1))
-            posed, _ = rig.skin(coefficients, roma.rotvec_to_rotmat(rotvecs), root, rows)
-            return (posed[0] - target).pow(2).sum(-1)  # (R,) m^2
-
-        lbfgs([rotvecs, root, value], lambda: error().mean() * 1e6, pose_iterations)
-        lbfgs(
-            [rotvecs, root, value],
-            lambda: torch.log1p(error() / ROBUST_SCALE_M**2).mean(),
-            pose_iterations // 2,
-        )
+            parameters = (phenotype, *_initial_pose(rig, given, rig.coefficients(phenotype)))
+    rows = torch.arange(0, len(given), FIT_EVERY)
+    parameters = _pose_fit(rig, given[rows], rows, parameters, pose_steps, robust=False)
+    phenotype, rotvecs, root = _pose_fit(rig, given[rows], rows, parameters, robust_steps, True)
     with torch.no_grad():
-        phenotype = value.clamp(0, 1)
         coefficients = rig.coefficients(phenotype)
         every = torch.arange(len(given))
         posed, blend = rig.skin(coefficients, roma.rotvec_to_rotmat(rotvecs), root, every)

@@ -49,8 +49,8 @@ def test_fit_recovers_the_build_and_the_neutral_mesh_of_a_posed_identity(posed_i
     assert fit.rms_m < 0.003, fit.rms_m
     for key, value in BUILD.items():
         assert abs(fit.phenotype[key] - value) < 0.05, (key, fit.phenotype)
-    # measured 0.1 to 2 mm on the corpus's posed unseen identities
-    assert _canonical_rmse(fit.neutral, neutral) < 0.003
+    # 0.0001 mm here (L-BFGS's 600 iterations left it at 0.05 mm)
+    assert _canonical_rmse(fit.neutral, neutral) < 1e-5
     assert abs(float(fit.neutral[:, 2].min())) < 1e-6  # feet on the floor
 
 
@@ -215,6 +215,52 @@ def test_a_sequences_next_frame_starts_from_the_last_fit(monkeypatch):
     )
     assert starts == [False, True]
     assert _canonical_rmse(out[1], cold.neutral) < 5e-4
+
+
+def test_a_mesh_a_rounding_error_away_is_fitted_as_close(posed_identity):
+    """The pose is fitted to its minimum, not for a count of iterations: 64 coordinates
+    moved by 0.01 mm (the rounding that a shifted copy of a float32 mesh crosses) move
+    the neutral mesh by 0.01 mm at most (L-BFGS's 600 iterations: 0.12 mm)."""
+    mesh, _ = posed_identity
+    canonical = identity_frame(torch.as_tensor(mesh).double()[None])
+    canonical = canonical.to_canonical(torch.as_tensor(mesh).double()[None])[0].numpy()
+    canonical = canonical.astype(np.float32)
+    nudged = canonical.copy()
+    generator = np.random.default_rng(0)
+    nudged.reshape(-1)[generator.choice(nudged.size, 64, replace=False)] += generator.choice(
+        [-1e-5, 1e-5], 64
+    )
+    a, b = fit_anny(canonical, TOPO), fit_anny(nudged, TOPO)
+    assert np.linalg.norm(a.neutral - b.neutral, axis=-1).max() < 2e-5
+
+
+def test_the_lever_arms_are_the_skinnings_jacobian():
+    """Each bone turned by a small rotation in world axes, the root moved: forward mode."""
+    from sst_core.fitting import _rig
+
+    rig = _rig(TOPO)
+    generator = torch.Generator().manual_seed(5)
+    coefficients = rig.coefficients(torch.rand(1, 6, generator=generator))
+    rotations = roma.rotvec_to_rotmat(0.4 * torch.randn(1, rig.n_bones, 3, generator=generator))
+    root = torch.randn(1, 3, generator=generator)
+    rows = torch.arange(0, len(rig.weights), 7)
+    cut = rig._rows(rows)
+    vertices, arms, carried = rig.lever_arms(coefficients, rotations, root, cut)
+    n = 3 * rig.n_bones
+
+    def moved(t):
+        turn = roma.rotvec_to_rotmat(t[:n].reshape(1, -1, 3))
+        return rig.skin(coefficients, turn @ rotations, root + t[n:][None], None, cut)[0][0]
+
+    jacobian = torch.func.jacfwd(moved)(torch.zeros(n + 3))  # (R, 3, 3J + 3)
+    torch.testing.assert_close(vertices, moved(torch.zeros(n + 3)))
+    # vertex v moves by t_k x a_vk for a turn t_k of bone k
+    turns = torch.eye(3).expand(rig.n_bones, 3, 3)  # (J, 3 axes, 3)
+    want = torch.cross(turns[None], arms[:, :, None].expand(-1, -1, 3, -1), dim=-1)
+    got = jacobian[..., :n].reshape(len(rows), 3, rig.n_bones, 3).permute(0, 2, 3, 1)
+    torch.testing.assert_close(got, want, atol=1e-6, rtol=0)
+    by_root = torch.diag_embed(carried[:, None].expand(-1, 3))
+    torch.testing.assert_close(jacobian[..., n:], by_root, atol=1e-6, rtol=0)
 
 
 def test_the_rig_skins_as_anny_forward_kinematics_does():
