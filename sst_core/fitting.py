@@ -54,9 +54,9 @@ RIGID_REGION_MIN = 20
 REGIONS_NEEDED = 8
 ROBUST_SCALE_M = 0.01
 # step 1 starts from the middle of the phenotype space and from this many fixed random
-# builds, BUILD_PROBE iterations each, then goes on from the BUILD_KEPT best of them and
-# keeps the best it ends at (_fit_phenotype)
-BUILD_STARTS, BUILD_PROBE, BUILD_KEPT, BUILD_SEED = 8, 10, 2, 20261221
+# builds, BUILD_PROBE Levenberg-Marquardt steps each, then goes on from the BUILD_KEPT best
+# of them and keeps the best it ends at (_fit_phenotype)
+BUILD_STARTS, BUILD_PROBE, BUILD_KEPT, BUILD_SEED = 8, 3, 2, 20261221
 FIT_EVERY = 3  # the pose is fitted on every third vertex; the inversion uses all of them
 FITS_KEPT = 16  # fit_anny_kept keeps this many fits, found again by the mesh's bytes
 # step 2's Levenberg-Marquardt (_pose_fit): its first damping (times the normal equations'
@@ -237,7 +237,7 @@ class _Rig:
         """Rest vertices (of ``rows``) and bone heads, ``(B, R, 3)`` and ``(B, J, 3)``.
 
         ``coefficients`` are the phenotype's alone (:meth:`coefficients`); ``cut``: what
-        :meth:`_rows` gives for ``rows``, given in its place (inside ``torch.func``).
+        :meth:`_rows` gives for ``rows``, given in its place (a fit cuts them once).
         """
         template, shapes, _ = self._rows(rows) if cut is None else cut
         b = coefficients.shape[0]
@@ -280,17 +280,55 @@ class _Rig:
         """
         cut = self._rows(rows) if cut is None else cut
         rest, heads = self.rest(coefficients, cut=cut)
+        return self._pose(rest, heads, rotations, root, cut[2])
+
+    def _pose(self, rest, heads, rotations, root, weights) -> tuple:
+        """:meth:`skin` from rest vertices ``(B, R, 3)``, heads ``(B, J, 3)``, weights ``(R, J)``.
+
+        Affine in ``rest``, ``heads`` and ``root`` together: given their derivatives (and
+        a root of 0) it answers the posed vertices' (:meth:`build_tangents`).
+        """
         b = rotations.shape[0]
         offsets = heads - heads[:, self.parents]  # (B, J, 3); the root's is 0
         turned = (rotations[:, self.parents] @ offsets[..., None])[..., 0]  # D_p (h_c - h_p)
         posed_heads = root[:, None] + self.path @ turned  # (B, J, 3)
         shifts = posed_heads - (rotations @ heads[..., None])[..., 0]  # T_c = [D_c | shift]
         transforms = torch.cat([rotations, shifts[..., None]], dim=-1)  # (B, J, 3, 4)
-        weights = cut[2]  # (R, J)
         blend = (weights @ transforms.reshape(b, self.n_bones, 12)).reshape(b, -1, 3, 4)
         # 3x3 by 3 per vertex: products and a sum run faster than a batched matmul
         posed = (blend[..., :3] * rest[..., None, :]).sum(-1) + blend[..., 3]
         return posed, blend
+
+    def coefficient_jacobian(self, phenotype: torch.Tensor) -> torch.Tensor:
+        """The phenotype's coefficients' derivatives by the phenotype ``(1, P)``: ``(P, C)``.
+
+        By reverse mode: the transposed Jacobian's product with a probe, then one backward
+        pass by the probe for each column (torch's forward mode would import its compiler
+        the first time, 1.5 s).
+        """
+        with torch.enable_grad():
+            value = phenotype.detach().requires_grad_(True)
+            coefficients = self.coefficients(value)  # (1, C)
+            probe = torch.zeros_like(coefficients, requires_grad=True)
+            (pulled,) = torch.autograd.grad(coefficients, value, probe, create_graph=True)
+            columns = [torch.autograd.grad(pulled[0, k], probe, retain_graph=True)[0][0]
+                       for k in range(value.shape[1])]  # fmt: skip
+        return torch.stack(columns).detach()
+
+    def build_tangents(self, phenotype: torch.Tensor, rotations, cut) -> torch.Tensor:
+        """The posed vertices' derivatives by the phenotype ``(1, P)``: ``(R, 3, P)``.
+
+        :meth:`coefficient_jacobian` carried through the blend shapes and the skinning,
+        which are linear in the coefficients.
+        """
+        by_value = self.coefficient_jacobian(phenotype)  # (P, C)
+        _, shapes, weights = cut
+        rest = (by_value.to(shapes.dtype) @ shapes).reshape(len(by_value), -1, 3).float()
+        shifts = self.model.bone_heads_blendshapes[: self.n_phenotype]  # (C, J, 3)
+        heads = torch.einsum("cjd,pc->pjd", shifts, by_value.to(shifts.dtype)).float()
+        turned = rotations.expand(len(by_value), -1, -1, -1)
+        posed, _ = self._pose(rest, heads, turned, rest.new_zeros(len(by_value), 3), weights)
+        return posed.permute(1, 2, 0)  # (R, 3, P)
 
     def lever_arms(self, coefficients, rotations, root, cut) -> tuple:
         """Posed vertices ``(R, 3)``, their lever arms ``(R, J, 3)`` and weights' sums ``(R,)``.
@@ -385,36 +423,55 @@ def region_error(rest: torch.Tensor, posed: torch.Tensor, labels: torch.Tensor) 
     return (moved - target).pow(2).sum() / len(rest) * 1e6
 
 
-def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, iterations: int) -> torch.Tensor:
+def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, steps: int) -> torch.Tensor:
     """Step 1: the phenotype ``(1, 6)`` from the rigid regions alone.
 
-    The region fit has local minima away from the middle of anny's phenotype space (an
-    old, short, heavy body came back at muscle 0.69 against 0.05, its regions 1.5 mm^2
-    off against 0.0005 at its true build), so it starts from the middle and from
-    :data:`BUILD_STARTS` fixed random builds, runs :data:`BUILD_PROBE` iterations from
-    each, goes on from the :data:`BUILD_KEPT` best and keeps the best it ends at.
+    Levenberg-Marquardt (:func:`_levenberg_marquardt`) on :func:`region_error`, each
+    step's Jacobian with every region's rotation held (at the best rotation the error's
+    derivative by the build is the same with the rotation held or not). The region fit has
+    local minima away from the middle of anny's phenotype space (an old, short, heavy body
+    came back at muscle 0.69 against 0.05, its regions 1.5 mm^2 off against 0.0005 at its
+    true build), so it starts from the middle and from :data:`BUILD_STARTS` fixed random
+    builds, runs :data:`BUILD_PROBE` steps from each, goes on from the :data:`BUILD_KEPT`
+    best for up to ``steps`` and keeps the best it ends at.
     """
-    target = mesh[rig.rigid]
+    cut = rig._rows(rig.rigid)
+    labels = rig.region_labels
+    counts = torch.bincount(labels).float()[:, None]  # (K, 1)
+    target = _centred(mesh[rig.rigid], labels, counts)
 
-    def loss(value):
-        rest, _ = rig.rest(rig.coefficients(value.clamp(0, 1)), rig.rigid)
-        return region_error(rest[0], target, rig.region_labels)
+    def error(value):
+        rest, _ = rig.rest(rig.coefficients(value), cut=cut)
+        part = _centred(rest[0], labels, counts)
+        covariance = part.new_zeros(len(counts), 3, 3).index_add(
+            0, labels, target[:, :, None] * part[:, None, :]
+        )  # (K, 3, 3)
+        rotations = roma.special_procrustes(covariance).index_select(0, labels)  # (R, 3, 3)
+        residual = (rotations @ part[:, :, None])[..., 0] - target  # (R, 3)
+        return float(residual.double().pow(2).sum()), (residual, rotations)
+
+    def linearise(value, kept):
+        residual, rotations = kept
+        _, shapes, _ = cut
+        by_value = rig.coefficient_jacobian(value)  # (P, C)
+        moved = (by_value.to(shapes.dtype) @ shapes).reshape(len(by_value), -1, 3).float()
+        moved = torch.stack([_centred(m, labels, counts) for m in moved], -1)  # (R, 3, P)
+        jacobian = (rotations @ moved).reshape(-1, len(by_value))  # (3R, P)
+        return (jacobian.T @ jacobian).double(), (jacobian.T @ residual.reshape(-1)).double()
+
+    def apply(value, step):
+        return (value + step[None]).clamp(0, 1)
 
     generator = torch.Generator().manual_seed(BUILD_SEED)  # the same starts for every mesh
     starts = [torch.full((1, len(PHENOTYPE_KEYS)), 0.5)]
     starts += [torch.rand(1, len(PHENOTYPE_KEYS), generator=generator) for _ in range(BUILD_STARTS)]
-    probed = []
-    for start in starts:
-        value = start.clone().requires_grad_(True)
-        lbfgs([value], lambda: loss(value), BUILD_PROBE)
-        with torch.no_grad():
-            probed.append((float(loss(value)), len(probed), value))
-    finished = []
-    for _, order, value in sorted(probed, key=lambda item: item[:2])[:BUILD_KEPT]:
-        lbfgs([value], lambda: loss(value), iterations)
-        with torch.no_grad():
-            finished.append((float(loss(value)), order, value))
-    return min(finished, key=lambda item: item[:2])[2].detach().clamp(0, 1)
+    with torch.no_grad():
+        probed = [(*_levenberg_marquardt(start, error, linearise, apply, BUILD_PROBE)[::-1], k)
+                  for k, start in enumerate(starts)]  # fmt: skip
+        kept = sorted(probed, key=lambda item: (item[0], item[2]))[:BUILD_KEPT]
+        finished = [(*_levenberg_marquardt(value, error, linearise, apply, steps)[::-1], k)
+                    for _, value, k in kept]  # fmt: skip
+    return min(finished, key=lambda item: (item[0], item[2]))[1]
 
 
 def _initial_pose(rig: _Rig, mesh: torch.Tensor, coefficients: torch.Tensor) -> tuple:
@@ -435,88 +492,101 @@ def _initial_pose(rig: _Rig, mesh: torch.Tensor, coefficients: torch.Tensor) -> 
     return roma.rotmat_to_rotvec(rotations), root
 
 
+def _levenberg_marquardt(state, error, linearise, apply, steps: int) -> tuple:
+    """Minimise ``error(state) -> (value, kept)`` from ``state``; ``(state, value)``.
+
+    ``linearise(state, kept) -> (normal, gradient)``: the Gauss-Newton normal equations
+    at ``state`` in float64 (``kept``: what ``error`` worked out there), ``apply(state,
+    step)``: the state moved by the solution. A step that does not lower the error is
+    solved again with :data:`LM_GROW` times the damping (of the normal equations'
+    diagonal). It stops after ``steps`` steps, where a step lowers the error by less than
+    :data:`LM_TOLERANCE` of it, or where no damping up to :data:`LM_MAX_DAMPING` lowers it:
+    near the minimum, not after a count of iterations, so that two meshes a rounding
+    error apart end about a rounding error apart.
+    """
+    now, kept = error(state)
+    damping = LM_DAMPING
+    for _ in range(steps):
+        normal, gradient = linearise(state, kept)
+        diagonal = torch.diagonal(normal)
+        diagonal = diagonal.clamp(min=1e-9 * float(diagonal.max()))
+        while damping <= LM_MAX_DAMPING:
+            step = torch.linalg.solve(normal + torch.diag(damping * diagonal), -gradient)
+            moved = apply(state, step.float())
+            after, moved_kept = error(moved)
+            if after < now:
+                break
+            damping *= LM_GROW
+        else:
+            break  # no damping lowers the error: at the minimum
+        state, lowered, now, kept = moved, now - after, after, moved_kept
+        damping = max(damping / LM_GROW, LM_DAMPING)
+        if lowered < LM_TOLERANCE * now:
+            break
+    return state, now
+
+
 def _pose_fit(rig: _Rig, target: torch.Tensor, rows: torch.Tensor, start, steps: int,
               robust: bool) -> tuple:
     """Step 2: ``(phenotype, rotvecs, root)`` from ``start`` fitted to ``target (R, 3)``.
 
-    Levenberg-Marquardt on every parameter at once: each bone's rotation turned by a
-    small rotation in world axes (:meth:`_Rig.lever_arms` gives its Jacobian), the root
-    moved, the phenotype's Jacobian in forward mode; the damped normal equations solved in
-    float64, a step that does not lower the error taken again with :data:`LM_GROW` times
-    the damping. ``robust``: the Cauchy error of :data:`ROBUST_SCALE_M` (each vertex
-    weighted by its derivative, iteratively reweighted), else the squared error. It stops
-    after ``steps`` steps, where a step lowers the error by less than :data:`LM_TOLERANCE`
-    of it, or where no damping up to :data:`LM_MAX_DAMPING` lowers it: near the minimum,
-    not after a count of iterations, so that two meshes a rounding error apart end about
-    a rounding error apart (L-BFGS's 600 iterations left them 0.1 mm apart).
+    Levenberg-Marquardt (:func:`_levenberg_marquardt`) on every parameter at once: each
+    bone's rotation turned by a small rotation in world axes (:meth:`_Rig.lever_arms`
+    gives its Jacobian), the root moved, the phenotype changed
+    (:meth:`_Rig.build_tangents`). ``robust``: the Cauchy error of :data:`ROBUST_SCALE_M`
+    (each vertex weighted by its derivative, iteratively reweighted), else the squared
+    error. Fitted to its minimum, two meshes a rounding error apart end about a rounding
+    error apart (L-BFGS's 600 iterations left them 0.1 mm apart).
     """
-    cut = rig._rows(rows)  # outside torch.func: _rows reads the rows' bytes
+    cut = rig._rows(rows)
     phenotype, rotvecs, root = (p.detach().float() for p in start)
-    rotations = roma.rotvec_to_rotmat(rotvecs)  # (1, J, 3, 3)
     n_phenotype, n_bones = phenotype.shape[1], rig.n_bones
 
-    def posed(phenotype, rotations, root):
-        coefficients = rig.coefficients(phenotype.clamp(0, 1))
-        return rig.skin(coefficients, rotations, root, None, cut)[0][0]  # (R, 3)
-
-    def error(residual):
-        squared = residual.double().pow(2).sum(-1)  # (R,) m^2
+    def error(state):
+        phenotype, rotations, root = state
+        vertices = rig.skin(rig.coefficients(phenotype), rotations, root, None, cut)[0][0]
+        squared = (vertices - target).double().pow(2).sum(-1)  # (R,) m^2
         if robust:
             return float(torch.log1p(squared / ROBUST_SCALE_M**2).sum()), squared
         return float(squared.sum()), squared
 
-    with torch.no_grad():
-        now, squared = error(posed(phenotype, rotations, root) - target)
-    damping = LM_DAMPING
-    for _ in range(steps):
-        with torch.no_grad():
-            coefficients = rig.coefficients(phenotype.clamp(0, 1))
-            vertices, arms, carried = rig.lever_arms(coefficients, rotations, root, cut)
-        by_build = torch.func.jacfwd(lambda value: posed(value, rotations, root))(phenotype)
+    def linearise(state, squared):
+        phenotype, rotations, root = state
+        coefficients = rig.coefficients(phenotype)
+        vertices, arms, carried = rig.lever_arms(coefficients, rotations, root, cut)
+        by_build = rig.build_tangents(phenotype, rotations, cut)  # (R, 3, P)
         ax, ay, az = arms.unbind(-1)  # (R, J): d vertex = turn x arm = -[arm]x turn
         zero = torch.zeros_like(ax)
         by_turn = torch.stack([zero, az, -ay, -az, zero, ax, ay, -ax, zero], -1)
         by_turn = by_turn.reshape(-1, n_bones, 3, 3).transpose(1, 2)  # (R, 3, J, 3)
         by_root = torch.diag_embed(carried[:, None].expand(-1, 3))  # (R, 3, 3)
-        jacobian = torch.cat([by_build.reshape(-1, 3, n_phenotype),
-                              by_turn.reshape(-1, 3, 3 * n_bones), by_root], -1)
+        jacobian = torch.cat([by_build, by_turn.reshape(-1, 3, 3 * n_bones), by_root], -1)
         jacobian = jacobian.reshape(-1, jacobian.shape[-1])  # (3R, P)
         residual = (vertices - target).reshape(-1)
         weight = torch.ones_like(residual)
         if robust:  # d log1p(e / s^2) / de, each vertex's three rows
             weight = (1.0 / (ROBUST_SCALE_M**2 + squared)).float().repeat_interleave(3)
         weighted = weight[:, None] * jacobian
-        normal = (weighted.T @ jacobian).double()  # (P, P)
-        gradient = (weighted.T @ residual).double()
-        diagonal = torch.diagonal(normal)
-        diagonal = diagonal.clamp(min=1e-9 * float(diagonal.max()))
-        while damping <= LM_MAX_DAMPING:
-            step = torch.linalg.solve(normal + torch.diag(damping * diagonal), -gradient)
-            build, turn, shift = torch.split(step.float(), [n_phenotype, 3 * n_bones, 3])
-            moved = (
-                (phenotype + build).clamp(0, 1),
-                roma.rotvec_to_rotmat(turn.reshape(1, n_bones, 3)) @ rotations,
-                root + shift,
-            )
-            with torch.no_grad():
-                after, moved_squared = error(posed(*moved) - target)
-            if after < now:
-                break
-            damping *= LM_GROW
-        else:
-            break  # no damping lowers the error: at the minimum
-        (phenotype, rotations, root), lowered = moved, now - after
-        now, squared = after, moved_squared
-        damping = max(damping / LM_GROW, LM_DAMPING)
-        if lowered < LM_TOLERANCE * now:
-            break
+        return (weighted.T @ jacobian).double(), (weighted.T @ residual).double()
+
+    def apply(state, step):
+        phenotype, rotations, root = state
+        build, turn, shift = torch.split(step, [n_phenotype, 3 * n_bones, 3])
+        turn = roma.rotvec_to_rotmat(turn.reshape(1, n_bones, 3))
+        return (phenotype + build).clamp(0, 1), turn @ rotations, root + shift
+
+    state = (phenotype.clamp(0, 1), roma.rotvec_to_rotmat(rotvecs), root)
+    with torch.no_grad():
+        (phenotype, rotations, root), _ = _levenberg_marquardt(
+            state, error, linearise, apply, steps
+        )
     return phenotype, roma.rotmat_to_rotvec(rotations), root
 
 
 def fit_anny(
     mesh: np.ndarray,
     topology: str,
-    build_iterations: int = 100,
+    build_steps: int = 10,
     pose_steps: int = LM_STEPS,
     robust_steps: int = LM_ROBUST_STEPS,
     start: AnnyFit | None = None,
@@ -545,7 +615,7 @@ def fit_anny(
         if start is not None and start.parameters:
             parameters = tuple(p.detach().clone() for p in start.parameters)
         else:
-            phenotype = _fit_phenotype(rig, given, build_iterations)
+            phenotype = _fit_phenotype(rig, given, build_steps)
             parameters = (phenotype, *_initial_pose(rig, given, rig.coefficients(phenotype)))
     rows = torch.arange(0, len(given), FIT_EVERY)
     parameters = _pose_fit(rig, given[rows], rows, parameters, pose_steps, robust=False)

@@ -235,7 +235,8 @@ def test_a_mesh_a_rounding_error_away_is_fitted_as_close(posed_identity):
 
 
 def test_the_lever_arms_are_the_skinnings_jacobian():
-    """Each bone turned by a small rotation in world axes, the root moved: forward mode."""
+    """Each bone turned by a small rotation in world axes, the root moved, the build
+    changed: the fit's Jacobian against forward mode."""
     from sst_core.fitting import _rig
 
     rig = _rig(TOPO)
@@ -261,6 +262,15 @@ def test_the_lever_arms_are_the_skinnings_jacobian():
     torch.testing.assert_close(got, want, atol=1e-6, rtol=0)
     by_root = torch.diag_embed(carried[:, None].expand(-1, 3))
     torch.testing.assert_close(jacobian[..., n:], by_root, atol=1e-6, rtol=0)
+    # and by the phenotype
+    phenotype = torch.rand(1, 6, generator=generator)
+
+    def built(value):
+        return rig.skin(rig.coefficients(value), rotations, root, None, cut)[0][0]
+
+    want = torch.func.jacfwd(built)(phenotype)[:, :, 0]  # (R, 3, 6)
+    torch.testing.assert_close(rig.build_tangents(phenotype, rotations, cut), want,
+                               atol=1e-5, rtol=1e-4)  # fmt: skip
 
 
 def test_the_rig_skins_as_anny_forward_kinematics_does():
