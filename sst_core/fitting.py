@@ -16,9 +16,10 @@ can do better: fit anny's build and pose to the mesh, then undo the fitted skinn
    rigid fit (anny's ``world-orient`` parameterisation: a bone's head follows its parent,
    so the skeleton stays joined), the phenotype with them, by Levenberg-Marquardt
    (:func:`_pose_fit`, to its minimum: an undressed anny body comes back within a
-   micrometre). The error is squared at first, then robust (Cauchy,
-   :data:`ROBUST_SCALE_M`), so that garments and local changes, which anny's
-   parameters do not hold, pull the pose less.
+   micrometre). The error is robust (Cauchy, :data:`ROBUST_SCALE_M`) from the start, so
+   that garments and local changes, which anny's parameters do not hold, pull the pose
+   less: a squared-error stage first (as the L-BFGS fit before it ran) let them pull it,
+   and the network's error on the corpus's dressed bodies grew by 0.2 to 0.4 mm.
 3. **The neutral mesh.** Each vertex's blended skinning transform is inverted and applied
    to the *given* vertices, which gives the mesh's rest shape with everything the fit does
    not model (garments, local changes, noise) still in it; that shape is then posed in
@@ -56,16 +57,15 @@ ROBUST_SCALE_M = 0.01
 # step 1 starts from the middle of the phenotype space and from this many fixed random
 # builds, BUILD_PROBE Levenberg-Marquardt steps each, then goes on from the BUILD_KEPT best
 # of them and keeps the best it ends at (_fit_phenotype)
-BUILD_STARTS, BUILD_PROBE, BUILD_KEPT, BUILD_SEED = 8, 3, 2, 20261221
+BUILD_STARTS, BUILD_PROBE, BUILD_KEPT, BUILD_SEED = 8, 10, 2, 20261221
 FIT_EVERY = 3  # the pose is fitted on every third vertex; the inversion uses all of them
 FITS_KEPT = 16  # fit_anny_kept keeps this many fits, found again by the mesh's bytes
-# step 2's Levenberg-Marquardt (_pose_fit): its first damping (times the normal equations'
-# diagonal), the factor a refused step grows it by and an accepted one shrinks it by, the
-# damping it gives up at, and the relative decrease of the error it stops under; at most
-# LM_STEPS steps of the squared error, then LM_ROBUST_STEPS of the robust one (an undressed
-# anny body takes 5 and 1)
+# the fit's Levenberg-Marquardt (_levenberg_marquardt): its first damping (times the normal
+# equations' diagonal), the factor a refused step grows it by and an accepted one shrinks it
+# by, the damping it gives up at, and the relative decrease of the error it stops under;
+# step 2 takes at most POSE_STEPS steps (an undressed anny body takes about 6)
 LM_DAMPING, LM_GROW, LM_MAX_DAMPING, LM_TOLERANCE = 1e-4, 10.0, 1e4, 1e-3
-LM_STEPS, LM_ROBUST_STEPS = 12, 6
+POSE_STEPS = 12
 
 
 @dataclasses.dataclass
@@ -526,17 +526,16 @@ def _levenberg_marquardt(state, error, linearise, apply, steps: int) -> tuple:
     return state, now
 
 
-def _pose_fit(rig: _Rig, target: torch.Tensor, rows: torch.Tensor, start, steps: int,
-              robust: bool) -> tuple:
+def _pose_fit(rig: _Rig, target: torch.Tensor, rows: torch.Tensor, start, steps: int) -> tuple:
     """Step 2: ``(phenotype, rotvecs, root)`` from ``start`` fitted to ``target (R, 3)``.
 
     Levenberg-Marquardt (:func:`_levenberg_marquardt`) on every parameter at once: each
     bone's rotation turned by a small rotation in world axes (:meth:`_Rig.lever_arms`
     gives its Jacobian), the root moved, the phenotype changed
-    (:meth:`_Rig.build_tangents`). ``robust``: the Cauchy error of :data:`ROBUST_SCALE_M`
-    (each vertex weighted by its derivative, iteratively reweighted), else the squared
-    error. Fitted to its minimum, two meshes a rounding error apart end about a rounding
-    error apart (L-BFGS's 600 iterations left them 0.1 mm apart).
+    (:meth:`_Rig.build_tangents`), on the Cauchy error of :data:`ROBUST_SCALE_M` (each
+    vertex weighted by its derivative, iteratively reweighted). Fitted to its minimum, two
+    meshes a rounding error apart end about a rounding error apart (L-BFGS's 600
+    iterations left them 0.1 mm apart).
     """
     cut = rig._rows(rows)
     phenotype, rotvecs, root = (p.detach().float() for p in start)
@@ -546,9 +545,7 @@ def _pose_fit(rig: _Rig, target: torch.Tensor, rows: torch.Tensor, start, steps:
         phenotype, rotations, root = state
         vertices = rig.skin(rig.coefficients(phenotype), rotations, root, None, cut)[0][0]
         squared = (vertices - target).double().pow(2).sum(-1)  # (R,) m^2
-        if robust:
-            return float(torch.log1p(squared / ROBUST_SCALE_M**2).sum()), squared
-        return float(squared.sum()), squared
+        return float(torch.log1p(squared / ROBUST_SCALE_M**2).sum()), squared
 
     def linearise(state, squared):
         phenotype, rotations, root = state
@@ -563,9 +560,8 @@ def _pose_fit(rig: _Rig, target: torch.Tensor, rows: torch.Tensor, start, steps:
         jacobian = torch.cat([by_build, by_turn.reshape(-1, 3, 3 * n_bones), by_root], -1)
         jacobian = jacobian.reshape(-1, jacobian.shape[-1])  # (3R, P)
         residual = (vertices - target).reshape(-1)
-        weight = torch.ones_like(residual)
-        if robust:  # d log1p(e / s^2) / de, each vertex's three rows
-            weight = (1.0 / (ROBUST_SCALE_M**2 + squared)).float().repeat_interleave(3)
+        # d log1p(e / s^2) / de, each vertex's three rows
+        weight = (1.0 / (ROBUST_SCALE_M**2 + squared)).float().repeat_interleave(3)
         weighted = weight[:, None] * jacobian
         return (weighted.T @ jacobian).double(), (weighted.T @ residual).double()
 
@@ -587,8 +583,7 @@ def fit_anny(
     mesh: np.ndarray,
     topology: str,
     build_steps: int = 10,
-    pose_steps: int = LM_STEPS,
-    robust_steps: int = LM_ROBUST_STEPS,
+    pose_steps: int = POSE_STEPS,
     start: AnnyFit | None = None,
 ) -> AnnyFit:
     """Fit anny to one posed mesh of its ``topology`` ``(V, 3)``; see the module docstring.
@@ -596,8 +591,7 @@ def fit_anny(
     ``start``: the fit of a nearby pose of the same body in the same frame (the previous
     frame of a sequence, both in their canonical frames). Its build and pose are where
     step 2 starts, instead of step 1 and the rigid fits (``bench/bench_fit.py`` compares
-    the two). ``pose_steps`` and ``robust_steps``: the most steps of step 2's squared and
-    robust error (:func:`_pose_fit`).
+    the two). ``build_steps``, ``pose_steps``: the most steps of steps 1 and 2.
     """
     rig = _rig(topology)
     if not can_fit(topology):
@@ -611,15 +605,13 @@ def fit_anny(
             f"a mesh of {given.shape[0]:,} vertices for anny's {topology} "
             f"({len(rig.weights):,} vertices)"
         )
-    with torch.enable_grad():
-        if start is not None and start.parameters:
-            parameters = tuple(p.detach().clone() for p in start.parameters)
-        else:
-            phenotype = _fit_phenotype(rig, given, build_steps)
-            parameters = (phenotype, *_initial_pose(rig, given, rig.coefficients(phenotype)))
+    if start is not None and start.parameters:
+        parameters = tuple(p.detach().clone() for p in start.parameters)
+    else:
+        phenotype = _fit_phenotype(rig, given, build_steps)
+        parameters = (phenotype, *_initial_pose(rig, given, rig.coefficients(phenotype)))
     rows = torch.arange(0, len(given), FIT_EVERY)
-    parameters = _pose_fit(rig, given[rows], rows, parameters, pose_steps, robust=False)
-    phenotype, rotvecs, root = _pose_fit(rig, given[rows], rows, parameters, robust_steps, True)
+    phenotype, rotvecs, root = _pose_fit(rig, given[rows], rows, parameters, pose_steps)
     with torch.no_grad():
         coefficients = rig.coefficients(phenotype)
         every = torch.arange(len(given))
