@@ -57,25 +57,31 @@ def foreign_template(identity_vertices, faces) -> TemplateMap | None:
         return None
 
 
+# a fit of anny through a template's map is used within this (RMS; on anny's own topologies
+# sst_core.depose.FIT_MAX_RMS_M, 20 mm, where the bodies are anny's with garments on)
+MAP_FIT_MAX_RMS_M = 0.015
+
+
 def through_map(template: TemplateMap, meshes: np.ndarray, faces, every: bool = True):
     """Meshes of a foreign template de-posed by anny fitted to them through its map.
 
     Each mesh ``(V, 3)`` of ``meshes`` ``(B, V, 3)`` is resampled onto anny's topology, anny
     is fitted to it (:func:`sst_core.fitting.fit_anny`, seconds; the last few fits are
     kept), and the fit's neutral mesh (the given mesh with its fitted skinning undone) is
-    mapped back onto the template. A fit further than
-    :data:`~sst_core.depose.FIT_MAX_RMS_M` (RMS) from its resampled mesh is not used, as on
-    anny's own topologies: SMPL's bodies, beyond anny's builds and with mitten hands, are
-    18 to 39 mm off. Returns ``(B', V, 3)`` float64: every mesh (``every``) or those whose
-    fit is used; None where none (or, with ``every``, not all) are.
+    mapped back onto the template. A fit further than :data:`MAP_FIT_MAX_RMS_M` (RMS) from
+    its resampled mesh is not used: TOSCA's people come within 7 to 12 mm, SMPL's bodies,
+    beyond anny's builds and with mitten hands, 16 to 68 mm off, and through a fit that far
+    the de-posed mesh keeps the pose's folds (the SMPL pairs 13>29 and 29>13, fitted within
+    18.3 mm, miss the identity's volume by 8 and 15 % that way, 3.6 and 0.6 % per bone:
+    :mod:`sst_core.rotation_transfer`). Returns ``(B', V, 3)`` float64: every mesh
+    (``every``) or those whose fit is used; None where none (or, with ``every``, not all) are.
     """
-    from sst_core.depose import FIT_MAX_RMS_M
     from sst_core.fitting import fit_anny_kept
 
     out = []
     for mesh in np.asarray(meshes, dtype=np.float32):
         fit = fit_anny_kept(template.to_anny(mesh, faces), template.topology)
-        if fit.rms_m <= FIT_MAX_RMS_M:
+        if fit.rms_m <= MAP_FIT_MAX_RMS_M:
             out.append(template.from_anny(fit.neutral).astype(np.float64))
         elif every:
             return None
