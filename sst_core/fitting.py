@@ -374,8 +374,9 @@ def lbfgs(
 ) -> None:
     """Minimise ``loss_fn()`` over ``params`` by L-BFGS (strong Wolfe line search), in place.
 
-    The defaults run the full ``iterations`` (the fits of this module);
-    :mod:`sst_core.register_fit` passes torch's own tolerances and a shorter history.
+    The defaults run the full ``iterations``; :mod:`sst_core.register_fit` (the one user
+    since the fit of anny went to Levenberg-Marquardt) passes torch's own tolerances and a
+    shorter history.
     """
     optimiser = torch.optim.LBFGS(
         params,
@@ -415,12 +416,21 @@ def region_error(rest: torch.Tensor, posed: torch.Tensor, labels: torch.Tensor) 
     """
     counts = torch.bincount(labels).to(rest.dtype)[:, None]  # (K, 1)
     part, target = _centred(rest, labels, counts), _centred(posed, labels, counts)
-    covariance = part.new_zeros(len(counts), 3, 3).index_add(
+    residual, _ = _region_residual(part, target, labels, len(counts))
+    return residual.pow(2).sum() / len(rest) * 1e6
+
+
+def _region_residual(part, target, labels, regions: int) -> tuple:
+    """Centred regions ``part`` turned onto ``target`` ``(R, 3)``, less it, and the turns.
+
+    Each region's rotation is its cross-covariance's special Procrustes (every region in
+    one batched call); ``(residual (R, 3), rotations (R, 3, 3))``.
+    """
+    covariance = part.new_zeros(regions, 3, 3).index_add(
         0, labels, target[:, :, None] * part[:, None, :]
     )  # (K, 3, 3)
     rotations = roma.special_procrustes(covariance).index_select(0, labels)  # (R, 3, 3)
-    moved = (rotations @ part[:, :, None])[..., 0]
-    return (moved - target).pow(2).sum() / len(rest) * 1e6
+    return (rotations @ part[:, :, None])[..., 0] - target, rotations
 
 
 def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, steps: int) -> torch.Tensor:
@@ -443,11 +453,7 @@ def _fit_phenotype(rig: _Rig, mesh: torch.Tensor, steps: int) -> torch.Tensor:
     def error(value):
         rest, _ = rig.rest(rig.coefficients(value), cut=cut)
         part = _centred(rest[0], labels, counts)
-        covariance = part.new_zeros(len(counts), 3, 3).index_add(
-            0, labels, target[:, :, None] * part[:, None, :]
-        )  # (K, 3, 3)
-        rotations = roma.special_procrustes(covariance).index_select(0, labels)  # (R, 3, 3)
-        residual = (rotations @ part[:, :, None])[..., 0] - target  # (R, 3)
+        residual, rotations = _region_residual(part, target, labels, len(counts))
         return float(residual.double().pow(2).sum()), (residual, rotations)
 
     def linearise(value, kept):
