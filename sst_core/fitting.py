@@ -342,7 +342,7 @@ class _Rig:
         vertex by the sum of its weights. :func:`_pose_fit` builds its Jacobian from these.
         """
         rest, heads = self.rest(coefficients, cut=cut)
-        vertices = self.skin(coefficients, rotations, root, None, cut)[0][0]
+        vertices = self._pose(rest, heads, rotations, root, cut[2])[0][0]
         offsets = heads - heads[:, self.parents]  # (1, J, 3)
         turned = (rotations[:, self.parents] @ offsets[..., None])[0, ..., 0]  # (J, 3)
         weights = cut[2]  # (R, J)

@@ -22,6 +22,16 @@ def _canonical_rmse(a, b) -> float:
     return float((a - b).pow(2).sum(-1).mean().sqrt())
 
 
+def _random_skinning(rig, generator, bodies: int, turn: float, every: int) -> tuple:
+    """Random builds, bone rotations (rotation vectors ``turn`` times a normal draw) and
+    roots of ``bodies`` bodies, and every ``every``-th vertex: what the rig skins."""
+    coefficients = rig.coefficients(torch.rand(bodies, 6, generator=generator))
+    turns = turn * torch.randn(bodies, rig.n_bones, 3, generator=generator)
+    root = torch.randn(bodies, 3, generator=generator)
+    rows = torch.arange(0, len(rig.weights), every)
+    return coefficients, roma.rotvec_to_rotmat(turns), root, rows
+
+
 def _posed(identity: Identity, motion: str, frame: int) -> np.ndarray:
     body = get_body(TOPO)
     clip = get_motion(motion)
@@ -241,10 +251,7 @@ def test_the_lever_arms_are_the_skinnings_jacobian():
 
     rig = _rig(TOPO)
     generator = torch.Generator().manual_seed(5)
-    coefficients = rig.coefficients(torch.rand(1, 6, generator=generator))
-    rotations = roma.rotvec_to_rotmat(0.4 * torch.randn(1, rig.n_bones, 3, generator=generator))
-    root = torch.randn(1, 3, generator=generator)
-    rows = torch.arange(0, len(rig.weights), 7)
+    coefficients, rotations, root, rows = _random_skinning(rig, generator, 1, 0.4, 7)
     cut = rig._rows(rows)
     vertices, arms, carried = rig.lever_arms(coefficients, rotations, root, cut)
     n = 3 * rig.n_bones
@@ -281,10 +288,7 @@ def test_the_rig_skins_as_anny_forward_kinematics_does():
 
     rig = _rig(TOPO)
     generator = torch.Generator().manual_seed(3)
-    coefficients = rig.coefficients(torch.rand(2, 6, generator=generator))
-    rotations = roma.rotvec_to_rotmat(0.6 * torch.randn(2, rig.n_bones, 3, generator=generator))
-    root = torch.randn(2, 3, generator=generator)
-    rows = torch.arange(0, len(rig.weights), 5)
+    coefficients, rotations, root, rows = _random_skinning(rig, generator, 2, 0.6, 5)
     posed, blend = rig.skin(coefficients, rotations, root, rows)
     # anny's own chain: rest orientations I, each bone's delta its world rotation
     rest, heads = rig.rest(coefficients, rows)
