@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import io
+from importlib import resources
 from pathlib import Path
 
 import torch
@@ -38,6 +39,12 @@ NORMALISATION = (
     "canonical frames (sst_core.frames): identity and pose centred on their centroids, "
     "identity turned to its principal heading, pose turned onto the identity"
 )
+PRETRAINED = "sst_pretrained.pt"
+
+
+def pretrained_path() -> Path:
+    """Where the shipped checkpoint lies inside the package."""
+    return Path(str(resources.files("sst_core") / "assets" / PRETRAINED))
 
 
 def save_checkpoint(path, payload: dict) -> Path:
@@ -138,6 +145,11 @@ def load_checkpoint(path, device: str | torch.device = "cpu") -> Generator:
         corpus=data.get("corpus", {}),
     )
     return model.to(device).eval()
+
+
+def load_pretrained(device: str | torch.device = "cpu") -> Generator:
+    """The shipped model (trained on the default corpus, topology ``notoes``)."""
+    return load_checkpoint(pretrained_path(), device=device)
 
 
 def export_checkpoint(

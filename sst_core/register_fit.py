@@ -17,8 +17,8 @@ import torch
 from scipy.spatial import cKDTree
 
 from sst_core.body import DEFAULT_TOPOLOGY, PHENOTYPE_KEYS, get_body
-from sst_core.fitting import lbfgs
 from sst_core.geometry import vertex_normals
+from sst_core.solvers import lbfgs
 
 FIT_BONES = (
     "root", "upperleg01.L", "lowerleg01.L", "foot.L", "upperleg01.R", "lowerleg01.R",
@@ -155,7 +155,7 @@ class _Fit:
 
 
 def _lbfgs(params, loss_fn, iterations: int) -> None:
-    """:func:`sst_core.fitting.lbfgs` with torch's tolerances and a history of 20."""
+    """:func:`sst_core.solvers.lbfgs` with torch's tolerances and a history of 20."""
     lbfgs(params, loss_fn, iterations, 20, tolerance_grad=1e-7, tolerance_change=1e-9)
 
 

@@ -27,14 +27,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from importlib import resources
-from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
 import torch
 
-from sst_core.checkpoint import load_checkpoint
+from sst_core.checkpoint import load_pretrained, pretrained_path  # noqa: F401 (the API's)
 from sst_core.foreign import (
     foreign_template,
     rest_through_map,
@@ -50,18 +48,6 @@ from sst_core.register import TemplateMap
 from sst_core.residual import BaseResidual
 from sst_core.symmetry import mirror as mirror_image
 from sst_core.symmetry import topology_mirror_map
-
-PRETRAINED = "sst_pretrained.pt"
-
-
-def pretrained_path() -> Path:
-    """Where the shipped checkpoint lies inside the package."""
-    return Path(str(resources.files("sst_core") / "assets" / PRETRAINED))
-
-
-def load_pretrained(device: str | torch.device = "cpu") -> Generator:
-    """The shipped model (trained on the default corpus, topology ``notoes``)."""
-    return load_checkpoint(pretrained_path(), device=device)
 
 
 def _device_of(model, device) -> torch.device:

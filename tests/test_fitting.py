@@ -247,12 +247,12 @@ def test_a_mesh_a_rounding_error_away_is_fitted_as_close(posed_identity):
 def test_the_lever_arms_are_the_skinnings_jacobian():
     """Each bone turned by a small rotation in world axes, the root moved, the build
     changed: the fit's Jacobian against forward mode."""
-    from sst_core.fitting import _rig
+    from sst_core.rig import get_rig
 
-    rig = _rig(TOPO)
+    rig = get_rig(TOPO)
     generator = torch.Generator().manual_seed(5)
     coefficients, rotations, root, rows = _random_skinning(rig, generator, 1, 0.4, 7)
-    cut = rig._rows(rows)
+    cut = rig.cut_rows(rows)
     vertices, arms, carried = rig.lever_arms(coefficients, rotations, root, cut)
     n = 3 * rig.n_bones
 
@@ -284,9 +284,9 @@ def test_the_rig_skins_as_anny_forward_kinematics_does():
     """The fit's skinning (heads along each chain in one product) is anny's world-orient."""
     from anny.utils import kinematics
 
-    from sst_core.fitting import _rig
+    from sst_core.rig import get_rig
 
-    rig = _rig(TOPO)
+    rig = get_rig(TOPO)
     generator = torch.Generator().manual_seed(3)
     coefficients, rotations, root, rows = _random_skinning(rig, generator, 2, 0.6, 5)
     posed, blend = rig.skin(coefficients, rotations, root, rows)
@@ -311,9 +311,9 @@ def test_the_rigs_phenotype_coefficients_are_annys():
     """The fit's blend-shape coefficients: anny's values and gradients, anchors included."""
     from anny.models.phenotype import phenotype_blendshape_weights
 
-    from sst_core.fitting import _rig
+    from sst_core.rig import get_rig
 
-    rig = _rig(TOPO)
+    rig = get_rig(TOPO)
     model = rig.model
 
     def annys(phenotype):
@@ -370,9 +370,10 @@ def test_region_error_is_each_regions_rigid_fit_one_at_a_time():
 
 def test_the_builds_gradient_is_the_same_every_time_on_two_threads():
     """Step 1's gradient adds in a fixed order, so a fit is the same from run to run."""
-    from sst_core.fitting import _rig, region_error
+    from sst_core.fitting import region_error
+    from sst_core.rig import get_rig
 
-    rig = _rig(TOPO)
+    rig = get_rig(TOPO)
     target = rig.rest(rig.coefficients(torch.full((1, 6), 0.6)), rig.rigid)[0][0] * 1.02
     threads = torch.get_num_threads()
     torch.set_num_threads(2)

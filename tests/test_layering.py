@@ -88,3 +88,19 @@ def test_networks_sit_below_loading_and_transfer():
                     "sst_core.topology", "sst_core.symmetry"):  # fmt: skip
         assert not graph[network] & above, f"{network} imports {graph[network] & above}"
     assert "sst_core.transfer" not in graph["sst_core.checkpoint"]
+
+
+MODULE_LINES, TRAINER_LINES = 500, 300  # issue 32: modules a reader can hold, one job each
+
+
+def test_no_core_module_outgrows_its_limit():
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent / "sst_core"
+    sizes = {p.relative_to(root).as_posix(): len(p.read_text().splitlines())
+             for p in root.rglob("*.py")}  # fmt: skip
+    assert {p: n for p, n in sizes.items() if n > MODULE_LINES} == {}
+    tree = ast.parse((root / "train.py").read_text())
+    trainer = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Trainer")
+    assert trainer.end_lineno - trainer.lineno + 1 <= TRAINER_LINES

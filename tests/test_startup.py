@@ -10,7 +10,7 @@ import sys
 import torch
 import sst_core
 import roma
-from sst_core.fitting import lbfgs
+from sst_core.solvers import lbfgs
 
 x = torch.tensor([3.0, -2.0], requires_grad=True)
 lbfgs([x], lambda: ((x - 1.0) ** 2).sum(), 20)  # torch's L-BFGS, as the fit runs it
