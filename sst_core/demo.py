@@ -19,10 +19,8 @@ from pathlib import Path
 
 import torch
 
-from sst_core import motions as motion_library
 from sst_core.atomic import atomic_folder
 from sst_core.body import DEFAULT_TOPOLOGY, get_body
-from sst_core.corpus import CorpusConfig, all_identities, motion_entry
 from sst_core.io import write_mesh
 
 DEMO = {"source": "train_03", "target": "val_heavy", "motion": "star_jump", "frames": 60}
@@ -44,8 +42,17 @@ class DemoPaths:
         return DemoPaths(root, root / "identity.ply", root / "seq", root / "gt")
 
 
-def catalog(config: CorpusConfig = CorpusConfig()) -> dict:
-    """Identities and motions by name: ``{"identities": [...], "motions": [...]}``."""
+def catalog(config=None) -> dict:
+    """Identities and motions by name: ``{"identities": [...], "motions": [...]}``.
+
+    ``config``: the corpus's :class:`~sst_core.corpus.CorpusConfig` (its defaults).
+    """
+    # the corpus and its motions (scipy's interpolation, 0.3 s) are imported where a demo
+    # is listed or built, not where the explorer starts
+    from sst_core import motions as motion_library
+    from sst_core.corpus import CorpusConfig, all_identities, motion_entry
+
+    config = CorpusConfig() if config is None else config
     identities = [
         dict(identity.to_dict(), split=split) for identity, split in all_identities(config)
     ]
@@ -53,7 +60,9 @@ def catalog(config: CorpusConfig = CorpusConfig()) -> dict:
     return {"identities": identities, "motions": motions}
 
 
-def _identity(name: str, config: CorpusConfig):
+def _identity(name: str, config):
+    from sst_core.corpus import all_identities
+
     table = {identity.name: identity for identity, _ in all_identities(config)}
     if name not in table:
         raise KeyError(f"unknown identity {name!r}; valid: {', '.join(table)}")
@@ -66,7 +75,7 @@ def export_example(
     motion: str,
     target: str,
     topology: str = DEFAULT_TOPOLOGY,
-    config: CorpusConfig = CorpusConfig(),
+    config=None,
     frames: int | None = None,
     force: bool = False,
 ) -> DemoPaths:
@@ -80,13 +89,17 @@ def export_example(
         Names from :func:`catalog` (``KeyError`` listing the valid ones otherwise).
     topology : str
         Body-model topology.
-    config : CorpusConfig
-        Which identities exist (the seed of the training sample).
+    config : CorpusConfig, optional
+        Which identities exist (the seed of the training sample); the corpus's defaults.
     frames : int, optional
         Keep only the first ``frames`` frames.
     force : bool
         Replace an existing non-empty folder.
     """
+    from sst_core import motions as motion_library  # as in catalog: not at start
+    from sst_core.corpus import CorpusConfig
+
+    config = CorpusConfig() if config is None else config
     out = Path(out)
     src, tgt = _identity(source, config), _identity(target, config)
     clip = motion_library.get_motion(motion)

@@ -14,13 +14,10 @@ it also runs on anny's coarser topologies.
 The identity's AdaIN modulations are computed once per sequence; frames stream through
 the network in batches, so memory is bounded by the batch, not the sequence length.
 
-A model whose ``mirror_average`` is set (by its checkpoint, ``sst-train --export
---mirror-average``, or by a caller: ``--mirror`` of ``sst-transfer``, ``sst-eval`` and
-``sst-view``) also runs the mirror images of the identity and of each frame
-(:mod:`sst_core.symmetry`) and averages the two answers, on anny's symmetric
-topologies; that takes twice the time. The shipped checkpoint does not set it.
-``prepare_identity(..., mirror=False)`` runs the plain pass alone whatever the model
-says (the explorer's live preview does).
+Asked to (``mirror=True``, ``--mirror`` of the command lines, or a checkpoint exported
+with ``--mirror-average``: the shipped one is not), the mirror images of the identity and
+of each frame (:mod:`sst_core.symmetry`) run too and the two answers are averaged, on
+anny's symmetric topologies, in twice the time; ``mirror=False`` runs the plain pass.
 """
 
 from __future__ import annotations

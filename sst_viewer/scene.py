@@ -18,7 +18,7 @@ from pathlib import Path
 import imageio.v3 as imageio
 import numpy as np
 import pyvista as pv
-import vtk
+from vtkmodules.vtkRenderingCore import vtkCellPicker  # not `import vtk`: every module, 1 s
 
 from sst_viewer import backend, heatmap, panels
 from sst_viewer.config import ViewerConfig
@@ -511,7 +511,7 @@ class Explorer:
         key = self._renderer_keys.get(index)
         if key is None:
             return None
-        picker = vtk.vtkCellPicker()
+        picker = vtkCellPicker()
         picker.SetTolerance(0.0005)
         if not picker.Pick(x, y, 0, renderer):
             return None

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pyvista as pv
-import vtk
+from vtkmodules.vtkRenderingCore import vtkActor2D, vtkCoordinate, vtkPolyDataMapper2D
 
 from sst_viewer.heatmap import readable_top
 
@@ -62,11 +62,11 @@ class _Polyline2D:
     """One 2D actor whose points are normalised viewport coordinates."""
 
     def __init__(self, renderer, color: str, width: float):
-        coord = vtk.vtkCoordinate()
+        coord = vtkCoordinate()
         coord.SetCoordinateSystemToNormalizedViewport()
-        self.mapper = vtk.vtkPolyDataMapper2D()
+        self.mapper = vtkPolyDataMapper2D()
         self.mapper.SetTransformCoordinate(coord)
-        self.actor = vtk.vtkActor2D()
+        self.actor = vtkActor2D()
         self.actor.SetMapper(self.mapper)
         prop = self.actor.GetProperty()
         prop.SetColor(pv.Color(color).float_rgb)
@@ -95,7 +95,7 @@ class Timeline:
 
     Parameters
     ----------
-    renderer : vtk.vtkRenderer
+    renderer : vtkmodules.vtkRenderingCore.vtkRenderer
         The strip's renderer.
     methods : sequence of MethodTrack
         Their ``stats`` are plotted.

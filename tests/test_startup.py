@@ -38,3 +38,11 @@ def test_an_earlier_import_is_left_as_it_is(first):
     # torch._dynamo (or roma, with it) imported before the package: nothing is changed
     *_, dynamo = _run(first + "\n" + FIT_LIKE)
     assert dynamo == "True"
+
+
+def test_the_viewers_command_line_starts_without_modules_it_does_not_need_yet():
+    # `import vtk` loads every VTK module (1 s), the corpus's motions scipy's interpolation
+    # (0.3 s): the explorer's first picture waits for all it imports
+    code = ("import sys, sst_viewer.cli\n"
+            "print(*[m for m in ('vtk', 'sst_core.motions') if m in sys.modules])")  # fmt: skip
+    assert _run(code) == []
