@@ -48,7 +48,7 @@ import torch
 
 from sst_core.body import PHENOTYPE_KEYS, RestShape
 from sst_core.rig import Rig, get_rig
-from sst_core.solvers import levenberg_marquardt
+from sst_core.solvers import levenberg_marquardt, levenberg_marquardt_batch
 
 # a topology with fewer rigid regions than this leaves the build unknown (anny's 1,229 and
 # 615-vertex topologies have 3 and 1): it is not fitted (:func:`can_fit`)
@@ -92,11 +92,15 @@ def can_fit(topology: str) -> bool:
 
 
 def _centred(points: torch.Tensor, labels: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
-    """``points (R, 3)`` less the mean of each one's region (``labels (R,)``, ``counts (K, 1)``)."""
-    means = points.new_zeros(len(counts), 3).index_add(0, labels, points) / counts
+    """``points (..., R, 3)`` less the mean of each one's region.
+
+    ``labels (R,)``: the region of each point; ``counts (K, 1)``: the points in each.
+    """
+    means = points.new_zeros(*points.shape[:-2], len(counts), 3)
+    means = means.index_add(-2, labels, points) / counts
     # index_select, not means[labels]: its gradient adds in a fixed order (indexing's
     # accumulates across threads, and the fit would differ from run to run)
-    return points - means.index_select(0, labels)
+    return points - means.index_select(-2, labels)
 
 
 def region_error(rest: torch.Tensor, posed: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
@@ -115,64 +119,69 @@ def region_error(rest: torch.Tensor, posed: torch.Tensor, labels: torch.Tensor) 
 
 
 def _region_residual(part, target, labels, regions: int) -> tuple:
-    """Centred regions ``part`` turned onto ``target`` ``(R, 3)``, less it, and the turns.
+    """Centred regions ``part`` ``(..., R, 3)`` turned onto ``target`` ``(R, 3)``, less it.
 
-    Each region's rotation is its cross-covariance's special Procrustes (every region in
-    one batched call); ``(residual (R, 3), rotations (R, 3, 3))``.
+    Each region's rotation is its cross-covariance's special Procrustes (every region of
+    every body in one batched call); ``(residual (..., R, 3), rotations (..., R, 3, 3))``.
     """
-    covariance = part.new_zeros(regions, 3, 3).index_add(
-        0, labels, target[:, :, None] * part[:, None, :]
-    )  # (K, 3, 3)
-    rotations = roma.special_procrustes(covariance).index_select(0, labels)  # (R, 3, 3)
-    return (rotations @ part[:, :, None])[..., 0] - target, rotations
+    covariance = part.new_zeros(*part.shape[:-2], regions, 3, 3).index_add(
+        -3, labels, target[..., :, None] * part[..., None, :]
+    )  # (..., K, 3, 3)
+    rotations = roma.special_procrustes(covariance).index_select(-3, labels)  # (..., R, 3, 3)
+    return (rotations @ part[..., None])[..., 0] - target, rotations
 
 
 def _fit_phenotype(rig: Rig, mesh: torch.Tensor, steps: int) -> torch.Tensor:
     """Step 1: the phenotype ``(1, 6)`` from the rigid regions alone.
 
-    Levenberg-Marquardt (:func:`~sst_core.solvers.levenberg_marquardt`) on
-    :func:`region_error`, each step's Jacobian with every region's rotation held (at the
-    best rotation the error's derivative by the build is the same with the rotation held
-    or not). The region fit has
-    local minima away from the middle of anny's phenotype space (an old, short, heavy body
-    came back at muscle 0.69 against 0.05, its regions 1.5 mm^2 off against 0.0005 at its
-    true build), so it starts from the middle and from :data:`BUILD_STARTS` fixed random
-    builds, runs :data:`BUILD_PROBE` steps from each, goes on from the :data:`BUILD_KEPT`
-    best for up to ``steps`` and keeps the best it ends at.
+    Levenberg-Marquardt on :func:`region_error`, each step's Jacobian with every region's
+    rotation held (at the best rotation the error's derivative by the build is the same
+    with the rotation held or not). The region fit has local minima away from the middle
+    of anny's phenotype space (an old, short, heavy body came back at muscle 0.69 against
+    0.05, its regions 1.5 mm^2 off against 0.0005 at its true build), so it starts from
+    the middle and from :data:`BUILD_STARTS` fixed random builds, runs :data:`BUILD_PROBE`
+    steps from each, goes on from the :data:`BUILD_KEPT` best for up to ``steps`` and keeps
+    the best it ends at; the starts run side by side
+    (:func:`~sst_core.solvers.levenberg_marquardt_batch`).
     """
     cut = rig.cut_rows(rig.rigid)
     labels = rig.region_labels
     counts = torch.bincount(labels).float()[:, None]  # (K, 1)
     target = _centred(mesh[rig.rigid], labels, counts)
 
-    def error(value):
-        rest, _ = rig.rest(rig.coefficients(value), cut=cut)
-        part = _centred(rest[0], labels, counts)
+    def error(values):  # (B, P)
+        rest, _ = rig.rest(rig.coefficients(values), cut=cut)
+        part = _centred(rest, labels, counts)
         residual, rotations = _region_residual(part, target, labels, len(counts))
-        return float(residual.double().pow(2).sum()), (residual, rotations)
+        return residual.double().pow(2).sum((1, 2)), (residual, rotations)
 
-    def linearise(value, kept):
-        residual, rotations = kept
+    def linearise(values, kept):
+        residual, rotations = kept  # (B, R, 3), (B, R, 3, 3)
         _, shapes, _ = cut
-        by_value = rig.coefficient_jacobian(value)  # (P, C)
-        moved = (by_value.to(shapes.dtype) @ shapes).reshape(len(by_value), -1, 3).float()
-        moved = torch.stack([_centred(m, labels, counts) for m in moved], -1)  # (R, 3, P)
-        jacobian = (rotations @ moved).reshape(-1, len(by_value))  # (3R, P)
-        return (jacobian.T @ jacobian).double(), (jacobian.T @ residual.reshape(-1)).double()
+        by_value = rig.coefficient_jacobian(values)  # (B, P, C)
+        moved = (by_value.to(shapes.dtype) @ shapes).reshape(*by_value.shape[:2], -1, 3)
+        moved = _centred(moved.float(), labels, counts).permute(0, 2, 3, 1)  # (B, R, 3, P)
+        jacobian = (rotations @ moved).flatten(1, 2)  # (B, 3R, P)
+        normal = jacobian.transpose(1, 2) @ jacobian
+        gradient = (jacobian.transpose(1, 2) @ residual.reshape(len(values), -1, 1))[..., 0]
+        return normal.double(), gradient.double()
 
-    def apply(value, step):
-        return (value + step[None]).clamp(0, 1)
+    def apply(values, step):
+        return (values + step).clamp(0, 1)
 
     generator = torch.Generator().manual_seed(BUILD_SEED)  # the same starts for every mesh
     starts = [torch.full((1, len(PHENOTYPE_KEYS)), 0.5)]
     starts += [torch.rand(1, len(PHENOTYPE_KEYS), generator=generator) for _ in range(BUILD_STARTS)]
     with torch.no_grad():
-        probed = [(*levenberg_marquardt(start, error, linearise, apply, BUILD_PROBE)[::-1], k)
-                  for k, start in enumerate(starts)]  # fmt: skip
-        kept = sorted(probed, key=lambda item: (item[0], item[2]))[:BUILD_KEPT]
-        finished = [(*levenberg_marquardt(value, error, linearise, apply, steps)[::-1], k)
-                    for _, value, k in kept]  # fmt: skip
-    return min(finished, key=lambda item: (item[0], item[2]))[1]
+        probed, values = levenberg_marquardt_batch(
+            torch.cat(starts), error, linearise, apply, BUILD_PROBE
+        )
+        kept = sorted(range(len(starts)), key=lambda k: (float(values[k]), k))[:BUILD_KEPT]
+        finished, values = levenberg_marquardt_batch(
+            probed[kept], error, linearise, apply, steps
+        )
+    best = min(range(len(kept)), key=lambda i: (float(values[i]), kept[i]))
+    return finished[best : best + 1]
 
 
 def _initial_pose(rig: Rig, mesh: torch.Tensor, coefficients: torch.Tensor) -> tuple:

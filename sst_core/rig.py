@@ -231,20 +231,20 @@ class Rig:
         return posed, blend
 
     def coefficient_jacobian(self, phenotype: torch.Tensor) -> torch.Tensor:
-        """The phenotype's coefficients' derivatives by the phenotype ``(1, P)``: ``(P, C)``.
+        """The phenotype's coefficients' derivatives by the phenotype ``(B, P)``: ``(B, P, C)``.
 
         By reverse mode: the transposed Jacobian's product with a probe, then one backward
-        pass by the probe for each column (torch's forward mode would import its compiler
-        the first time, 1.5 s).
+        pass by the probe for each column, every body of the batch at once (torch's forward
+        mode would import its compiler the first time, 1.5 s).
         """
         with torch.enable_grad():
             value = phenotype.detach().requires_grad_(True)
-            coefficients = self.coefficients(value)  # (1, C)
+            coefficients = self.coefficients(value)  # (B, C)
             probe = torch.zeros_like(coefficients, requires_grad=True)
             (pulled,) = torch.autograd.grad(coefficients, value, probe, create_graph=True)
-            columns = [torch.autograd.grad(pulled[0, k], probe, retain_graph=True)[0][0]
+            columns = [torch.autograd.grad(pulled[:, k].sum(), probe, retain_graph=True)[0]
                        for k in range(value.shape[1])]  # fmt: skip
-        return torch.stack(columns).detach()
+        return torch.stack(columns, 1).detach()
 
     def build_tangents(self, phenotype: torch.Tensor, rotations, cut) -> torch.Tensor:
         """The posed vertices' derivatives by the phenotype ``(1, P)``: ``(R, 3, P)``.
@@ -252,7 +252,7 @@ class Rig:
         :meth:`coefficient_jacobian` carried through the blend shapes and the skinning,
         which are linear in the coefficients.
         """
-        by_value = self.coefficient_jacobian(phenotype)  # (P, C)
+        by_value = self.coefficient_jacobian(phenotype)[0]  # (P, C)
         _, shapes, weights = cut
         rest = (by_value.to(shapes.dtype) @ shapes).reshape(len(by_value), -1, 3).float()
         shifts = self.model.bone_heads_blendshapes[: self.n_phenotype]  # (C, J, 3)

@@ -44,6 +44,55 @@ def levenberg_marquardt(state, error, linearise, apply, steps: int) -> tuple:
     return state, now
 
 
+
+def levenberg_marquardt_batch(state, error, linearise, apply, steps: int) -> tuple:
+    """:func:`levenberg_marquardt` from ``B`` starts at once, each on its own path.
+
+    ``state`` ``(B, P)``: the starts of one problem; ``error(state) -> (values (B,)
+    float64, kept)``, ``kept`` a tuple of ``(B, ...)`` tensors; ``linearise(state, kept) ->
+    (normal (B, P, P), gradient (B, P))``; ``apply(state, step (B, P)) -> state``; each is
+    given the rows still going on, in order. Every start takes the steps, dampings and
+    stops it would take alone: one trial of each a round, so ``B`` starts cost about the
+    Python of one. ``(state, values)``.
+    """
+    state = state.clone()
+    now, kept = error(state)
+    n = len(state)
+    damping = torch.full((n,), LM_DAMPING, dtype=torch.float64)
+    taken = torch.zeros(n, dtype=torch.long)
+    going = torch.full((n,), steps > 0)
+    stale = torch.ones(n, dtype=torch.bool)  # to be linearised (new, or a step accepted)
+    normal = gradient = None
+    while going.any():
+        rows = torch.nonzero(going)[:, 0]
+        fresh = rows[stale[rows]]
+        if len(fresh):
+            a, b = linearise(state[fresh], tuple(k[fresh] for k in kept))
+            if normal is None:
+                normal, gradient = a.new_zeros(n, *a.shape[1:]), b.new_zeros(n, *b.shape[1:])
+            normal[fresh], gradient[fresh] = a, b
+            stale[fresh] = False
+        diagonal = torch.diagonal(normal[rows], dim1=-2, dim2=-1)
+        diagonal = torch.maximum(diagonal, 1e-9 * diagonal.amax(-1, keepdim=True))
+        damped = normal[rows] + torch.diag_embed(damping[rows, None] * diagonal)
+        step = torch.linalg.solve(damped, -gradient[rows])
+        moved = apply(state[rows], step.float())
+        after, moved_kept = error(moved)
+        better = after < now[rows]
+        up, down = rows[better], rows[~better]
+        lowered = now[up] - after[better]
+        state[up], now[up] = moved[better], after[better]
+        for k, m in zip(kept, moved_kept):
+            k[up] = m[better]
+        damping[up] = torch.clamp(damping[up] / LM_GROW, min=LM_DAMPING)
+        taken[up] += 1
+        stale[up] = True
+        going[up] = (lowered >= LM_TOLERANCE * now[up]) & (taken[up] < steps)
+        damping[down] *= LM_GROW
+        going[down] = damping[down] <= LM_MAX_DAMPING
+    return state, now
+
+
 def lbfgs(
     params,
     loss_fn,
