@@ -202,6 +202,50 @@ def _initial_pose(rig: Rig, mesh: torch.Tensor, coefficients: torch.Tensor) -> t
     return roma.rotmat_to_rotvec(rotations), root
 
 
+_LEVI_CIVITA = torch.zeros(3, 3, 3)
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _LEVI_CIVITA[_i, _j, _k], _LEVI_CIVITA[_i, _k, _j] = 1.0, -1.0
+
+
+def _normal_equations(by_build, arms, carried, residual, weight) -> tuple:
+    """Step 2's weighted normal equations ``(N, N)`` and gradient ``(N,)``, float64.
+
+    From the Jacobian's pieces, without the Jacobian: ``by_build (R, 3, P)``, the
+    vertices' derivatives by the phenotype; ``arms (R, J, 3)`` and ``carried (R,)``,
+    :meth:`Rig.lever_arms`'s (bone k's small turn ``t`` moves vertex v by ``t x a_vk``, so
+    its Jacobian is ``-[a_vk]x``; the root's shift moves it by ``c_v`` times itself);
+    ``residual (R, 3)``, ``weight (R,)``. The parameters in the order build, turns
+    (bone-major), root. The turn block ``(k, l)`` is ``sum_v w_v ((a_vk . a_vl) I - a_vl
+    a_vk^T)``: one ``(3J, R)`` by ``(R, 3J)`` product instead of the dense ``(3R, N)``
+    Jacobian's ``(N, 3R)`` by ``(3R, N)``, three times the arithmetic and its copies.
+    """
+    n, j = arms.shape[:2]
+    p = by_build.shape[-1]
+    eye = torch.eye(3)
+    wa, wb, wc = weight[:, None, None] * arms, weight[:, None, None] * by_build, weight * carried
+    build_build = torch.einsum("vip,viq->pq", wb, by_build)
+    crossed = torch.einsum("jmn,vnp->vmjp", _LEVI_CIVITA, by_build)  # a x b_p = a . crossed
+    build_turn = torch.einsum("vkm,vmjp->pkj", wa, crossed).reshape(p, 3 * j)
+    build_root = torch.einsum("v,vjp->pj", wc, by_build)
+    products = (wa.reshape(n, -1).T @ arms.reshape(n, -1)).reshape(j, 3, j, 3)
+    dots = products.diagonal(dim1=1, dim2=3).sum(-1)  # (J, J): sum_v w_v a_vk . a_vl
+    turn_turn = dots[:, None, :, None] * eye[None, :, None, :] - products.permute(0, 3, 2, 1)
+    moment = torch.einsum("v,vkm->km", wc, arms)  # (J, 3)
+    turn_root = torch.einsum("imj,km->kij", _LEVI_CIVITA, moment)  # [m_k]x, (J, 3, 3)
+    root_root = (wc * carried).sum() * eye
+    normal = torch.cat([
+        torch.cat([build_build, build_turn, build_root], 1),
+        torch.cat([build_turn.T, turn_turn.reshape(3 * j, 3 * j), turn_root.reshape(3 * j, 3)], 1),
+        torch.cat([build_root.T, turn_root.reshape(3 * j, 3).T, root_root], 1),
+    ])  # fmt: skip
+    gradient = torch.cat([
+        torch.einsum("vip,vi->p", wb, residual),
+        torch.linalg.cross(wa, residual[:, None].expand_as(wa)).sum(0).reshape(-1),
+        (wc[:, None] * residual).sum(0),
+    ])  # fmt: skip
+    return normal.double(), gradient.double()
+
+
 def _pose_fit(rig: Rig, target: torch.Tensor, rows: torch.Tensor, start, steps: int) -> tuple:
     """Step 2: ``(phenotype, rotvecs, root)`` from ``start`` fitted to ``target (R, 3)``.
 
@@ -228,18 +272,9 @@ def _pose_fit(rig: Rig, target: torch.Tensor, rows: torch.Tensor, start, steps: 
         coefficients = rig.coefficients(phenotype)
         vertices, arms, carried = rig.lever_arms(coefficients, rotations, root, cut)
         by_build = rig.build_tangents(phenotype, rotations, cut)  # (R, 3, P)
-        ax, ay, az = arms.unbind(-1)  # (R, J): d vertex = turn x arm = -[arm]x turn
-        zero = torch.zeros_like(ax)
-        by_turn = torch.stack([zero, az, -ay, -az, zero, ax, ay, -ax, zero], -1)
-        by_turn = by_turn.reshape(-1, n_bones, 3, 3).transpose(1, 2)  # (R, 3, J, 3)
-        by_root = torch.diag_embed(carried[:, None].expand(-1, 3))  # (R, 3, 3)
-        jacobian = torch.cat([by_build, by_turn.reshape(-1, 3, 3 * n_bones), by_root], -1)
-        jacobian = jacobian.reshape(-1, jacobian.shape[-1])  # (3R, P)
-        residual = (vertices - target).reshape(-1)
-        # d log1p(e / s^2) / de, each vertex's three rows
-        weight = (1.0 / (ROBUST_SCALE_M**2 + squared)).float().repeat_interleave(3)
-        weighted = weight[:, None] * jacobian
-        return (weighted.T @ jacobian).double(), (weighted.T @ residual).double()
+        # d log1p(e / s^2) / de: each vertex's weight
+        weight = (1.0 / (ROBUST_SCALE_M**2 + squared)).float()
+        return _normal_equations(by_build, arms, carried, vertices - target, weight)
 
     def apply(state, step):
         phenotype, rotations, root = state

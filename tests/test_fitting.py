@@ -388,3 +388,25 @@ def test_the_builds_gradient_is_the_same_every_time_on_two_threads():
         torch.set_num_threads(threads)
     assert grads[0].abs().max() > 0
     assert all(torch.equal(g, grads[0]) for g in grads)
+
+
+def test_step_2s_normal_equations_are_the_dense_jacobians():
+    """The structured normal equations against J^T W J of the Jacobian written out."""
+    from sst_core.fitting import _normal_equations
+
+    g = torch.Generator().manual_seed(3)
+    n, j, p = 50, 4, 6
+    by_build, arms = torch.randn(n, 3, p, generator=g), torch.randn(n, j, 3, generator=g)
+    carried, weight = torch.rand(n, generator=g), torch.rand(n, generator=g)
+    residual = torch.randn(n, 3, generator=g)
+    ax, ay, az = arms.unbind(-1)  # (n, J): d vertex = turn x arm = -[arm]x turn
+    zero = torch.zeros_like(ax)
+    by_turn = torch.stack([zero, az, -ay, -az, zero, ax, ay, -ax, zero], -1)
+    by_turn = by_turn.reshape(n, j, 3, 3).transpose(1, 2).reshape(n, 3, 3 * j)
+    by_root = torch.diag_embed(carried[:, None].expand(-1, 3))
+    jacobian = torch.cat([by_build, by_turn, by_root], -1).reshape(3 * n, -1).double()
+    weighted = weight.double().repeat_interleave(3)[:, None] * jacobian
+    normal, gradient = _normal_equations(by_build, arms, carried, residual, weight)
+    torch.testing.assert_close(normal, weighted.T @ jacobian, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(gradient, weighted.T @ residual.reshape(-1).double(),
+                               rtol=1e-5, atol=1e-5)  # fmt: skip
