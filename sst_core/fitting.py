@@ -202,9 +202,10 @@ def _initial_pose(rig: Rig, mesh: torch.Tensor, coefficients: torch.Tensor) -> t
     return roma.rotmat_to_rotvec(rotations), root
 
 
-_LEVI_CIVITA = torch.zeros(3, 3, 3)
-for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    _LEVI_CIVITA[_i, _j, _k], _LEVI_CIVITA[_i, _k, _j] = 1.0, -1.0
+# e_ijk: (a x b)_i = e_ijk a_j b_k
+_LEVI_CIVITA = torch.tensor([[[0.0, 0, 0], [0, 0, 1], [0, -1, 0]],
+                             [[0, 0, -1], [0, 0, 0], [1, 0, 0]],
+                             [[0, 1, 0], [-1, 0, 0], [0, 0, 0]]])  # fmt: skip
 
 
 def _normal_equations(by_build, arms, carried, residual, weight) -> tuple:

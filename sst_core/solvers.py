@@ -67,10 +67,11 @@ def levenberg_marquardt_batch(state, error, linearise, apply, steps: int) -> tup
         rows = torch.nonzero(going)[:, 0]
         fresh = rows[stale[rows]]
         if len(fresh):
-            a, b = linearise(state[fresh], tuple(k[fresh] for k in kept))
+            normal_rows, gradient_rows = linearise(state[fresh], tuple(k[fresh] for k in kept))
             if normal is None:
-                normal, gradient = a.new_zeros(n, *a.shape[1:]), b.new_zeros(n, *b.shape[1:])
-            normal[fresh], gradient[fresh] = a, b
+                normal = normal_rows.new_zeros(n, *normal_rows.shape[1:])
+                gradient = gradient_rows.new_zeros(n, *gradient_rows.shape[1:])
+            normal[fresh], gradient[fresh] = normal_rows, gradient_rows
             stale[fresh] = False
         diagonal = torch.diagonal(normal[rows], dim1=-2, dim2=-1)
         diagonal = torch.maximum(diagonal, 1e-9 * diagonal.amax(-1, keepdim=True))
