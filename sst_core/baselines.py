@@ -31,7 +31,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sst_core.model import AdaptiveResBlock, Generator, ModelConfig
+from sst_core.model import AdaptiveResBlock, Generator, ModelConfig, Network
 
 NPT_SCALE = 2.0  # NPT's output is 2 * tanh(.), metres
 
@@ -42,7 +42,7 @@ def npt_widths(config: ModelConfig) -> tuple:
     return tuple(first * d // config.decoder[0] for d in config.decoder)
 
 
-class NeuralPoseTransfer(nn.Module):
+class NeuralPoseTransfer(Network):
     """NPT: the identity mesh deformed into the posed mesh's pose.
 
     Parameters
@@ -148,14 +148,12 @@ class NeuralPoseTransferMaxPool(NeuralPoseTransfer):
         super().__init__(config, max_pool=True)
 
 
-class CopyInput(nn.Module):
+class CopyInput(Network):
     """The floor: return the posed input unchanged (no training needed).
 
     It holds one empty parameter only so that code that finds a model's device from its
     parameters (:mod:`sst_core.transfer`) works for it too.
     """
-
-    pools_pose = False
 
     def __init__(self, config: ModelConfig = ModelConfig()):
         super().__init__()

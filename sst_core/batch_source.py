@@ -103,7 +103,7 @@ class BatchSource:
         self.edges = mesh_edges(corpus.faces)
         self.faces = torch.as_tensor(corpus.faces) if config.normals else None
         self.pools_pose = generator.pools_pose
-        reads_base = getattr(generator, "reads_base", False)
+        reads_base = generator.reads_base
         # as inference de-poses: with the de-poser network attached to the generator then
         self.base = self.depose = None
         if reads_base:

@@ -66,6 +66,11 @@ class ModelConfig:
         mesh of the posed body to read them from (not anny's: the base then carries the
         moving body's build), 0 where it read them from that neutral mesh. The two bases
         need different corrections; without it the network cannot tell them apart.
+    base_stretch : bool
+        :class:`~sst_core.residual.BaseResidual` only: where the base reads a neutral mesh
+        of the posed body, it turns the identity's edges by each vertex's whole linear map
+        from that mesh to the pose, stretch included
+        (:func:`sst_core.rotation_transfer.one_ring_maps`), not by its rotation alone.
     """
 
     encoder: tuple = (64, 128, 1024)
@@ -76,6 +81,7 @@ class ModelConfig:
     base_rotations: str = "identity"
     context: tuple = ()
     foreign_channel: bool = False
+    base_stretch: bool = False
 
     @property
     def in_channels(self) -> int:
@@ -153,7 +159,24 @@ class AdaptiveResBlock(nn.Module):
         return h + self.conv_s(torch.relu(self.norm_s(x, ms)))
 
 
-class Generator(nn.Module):
+class Network(nn.Module):
+    """What inference reads of every generator, here as one that reads no base has it.
+
+    :class:`~sst_core.residual.BaseResidual` sets them from its checkpoint; the baselines
+    and the paper's generator keep these.
+    """
+
+    pools_pose = False  # reads the pose per vertex, in the identity's vertex order
+    reads_base = False  # its inputs carry a geometric base (BaseResidual.with_base)
+    fit_anny = False  # fits anny to posed meshes of anny's topology at inference
+    mirror_average = False  # runs the mirror images too and averages the answers
+
+    def reference_for(self, faces, n_vertices: int):
+        """A topology's reference body in the neutral pose ``(V, 3)``; None: none read."""
+        return None
+
+
+class Generator(Network):
     """Posed mesh + identity mesh -> the posed mesh with the identity's shape.
 
     Parameters
@@ -168,8 +191,6 @@ class Generator(nn.Module):
     >>> g(pose, identity).shape
     torch.Size([2, 50, 3])
     """
-
-    pools_pose = False  # reads the pose per vertex, in the identity's vertex order
 
     def __init__(self, config: ModelConfig = PRESETS["paper"]):
         super().__init__()

@@ -266,7 +266,8 @@ class BaseResidual(Deposing, Generator):
         elif self.config.base_rotations != "identity":
             rest = self.deposed_pose(posed, faces, learnt)
         bones = bones if rest is None else None  # a neutral mesh of the pose needs no bones
-        base, rot = transfer(ident, posed, rotations=True, rest=rest, bones=bones)
+        stretch = self.config.base_stretch and rest is not None
+        base, rot = transfer(ident, posed, rotations=True, rest=rest, bones=bones, stretch=stretch)
         base = torch.as_tensor(base, dtype=pose.dtype, device=pose.device)
         rot = torch.as_tensor(rot, dtype=pose.dtype, device=pose.device).flatten(2)  # (B, V, 9)
         inputs = torch.cat([pose, base, vertex_normals(base, faces), rot], dim=-1)

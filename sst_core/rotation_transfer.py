@@ -10,9 +10,10 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+import torch
 
 from sst_core.arap import PULL_LENGTH, best_rotations
-from sst_core.geometry import mesh_edges
+from sst_core.geometry import mesh_edges, vertex_normals
 
 BODY_AREA_M2 = 1.8  # a body's surface, for the anchor of RotationTransfer
 
@@ -48,7 +49,8 @@ class RotationTransfer:
     """
 
     def __init__(self, faces, n_vertices: int):
-        edges = mesh_edges(np.asarray(faces, dtype=np.int64)).numpy()  # (E, 2)
+        self.faces = torch.as_tensor(np.asarray(faces, dtype=np.int64))  # (F, 3)
+        edges = mesh_edges(self.faces.numpy()).numpy()  # (E, 2)
         self.src = np.concatenate([edges[:, 0], edges[:, 1]])  # (H,) half-edge tails
         self.dst = np.concatenate([edges[:, 1], edges[:, 0]])  # (H,) heads
         h, n = len(self.src), n_vertices
@@ -75,6 +77,7 @@ class RotationTransfer:
         iterations: int = 1,
         rest: np.ndarray | None = None,
         bones: np.ndarray | None = None,
+        stretch: bool = False,
     ):
         """The identity ``(B or 1, V, 3)`` turned into each pose ``(B, V, 3)``.
 
@@ -87,6 +90,10 @@ class RotationTransfer:
         the two bodies' difference in shape (``bench/bench_base.py`` measures that too).
         ``bones`` (``(V, J)``, each row a vertex's skinning weights over ``J`` bones) fits
         the first rotations per bone instead of per 1-ring (:func:`bone_rotations`).
+        ``stretch`` (with ``rest``) turns the identity's edges by each vertex's whole linear
+        map from ``rest`` to the pose (:func:`one_ring_maps`: its stretch as well as its
+        rotation, deformation transfer's gradients) instead of by its rotation; the
+        rotations returned are still the 1-rings' best ones.
         """
         if iterations < 1:
             raise ValueError(f"iterations must be at least 1, got {iterations}")
@@ -108,7 +115,10 @@ class RotationTransfer:
                 rot = bone_rotations(cov, bones)  # (B, V, 3, 3)
             else:
                 rot = best_rotations(cov)  # (B, V, 3, 3)
-            r = np.einsum("bhij,bhj->hbi", rot[:, self.src], e).reshape(h, 3 * b)  # R_src e
+            turn = rot
+            if step == 0 and stretch and rest is not None:
+                turn = one_ring_maps(f, d, self, np.broadcast_to(q, s.shape), s)
+            r = np.einsum("bhij,bhj->hbi", turn[:, self.src], e).reshape(h, 3 * b)  # R_src e
             rhs = self.d_t @ r + self.lam * s.transpose(1, 0, 2).reshape(n, 3 * b)
             x = self.solve(rhs).reshape(n, b, 3).transpose(1, 0, 2)  # (B, V, 3)
         x[..., 2] += (s[..., 2].min(axis=1) - x[..., 2].min(axis=1))[:, None]
@@ -144,3 +154,31 @@ def bone_rotations(covariance: np.ndarray, bones: np.ndarray) -> np.ndarray:
     # the best rotation for sum_j w_j R_j maximises trace(R C) with C = sum_j w_j R_j^T
     blend = weights @ turns.transpose(0, 1, 3, 2).reshape(b, -1, 9)  # (B, V, 9)
     return best_rotations(blend.reshape(b, n, 3, 3))
+
+
+def one_ring_maps(read, pose_edges, transfer: RotationTransfer, rest, pose) -> np.ndarray:
+    """Each vertex's linear map ``A`` from its 1-ring in ``rest`` to the pose's, ``(B, V, 3, 3)``.
+
+    The least-squares ``A`` with ``d = A f`` over the vertex's half-edges (``read`` ``f``
+    and ``pose_edges`` ``d``, ``(B, H, 3)``) and its unit normal, scaled to its mean edge
+    length, mapped onto the pose's (a 1-ring is nearly flat: its edges alone leave the
+    normal's direction free). It carries the pose's stretch at a joint (LBS's, or a real
+    body's) that a rotation drops: on TOSCA's people in two poses, through anny's map, the
+    base alone came 13.4 mm from the pose against 20.0 with rotations, on unseen anny
+    identities 9.4 mm centred against 11.2 (docs/HISTORY.md).
+    """
+    b, n, h = pose_edges.shape[0], transfer.n_vertices, len(transfer.src)
+
+    def summed(x, y):  # sum of x y^T over each vertex's half-edges, (B, V, 3, 3)
+        outer = (x[..., :, None] * y[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
+        return (transfer.gather @ outer).reshape(n, b, 3, 3).transpose(1, 0, 2, 3)
+
+    read_read, pose_read = summed(read, read), summed(pose_edges, read)
+    degree = np.maximum(np.bincount(transfer.src, minlength=n), 1)[None, :, None, None]
+    length2 = np.trace(read_read, axis1=-2, axis2=-1)[..., None, None] / degree
+    normal_rest = vertex_normals(torch.tensor(np.asarray(rest)), transfer.faces)
+    normal_pose = vertex_normals(torch.tensor(np.asarray(pose)), transfer.faces)
+    nr, ns = normal_rest.double().numpy(), normal_pose.double().numpy()
+    read_read = read_read + length2 * nr[..., :, None] * nr[..., None, :]
+    pose_read = pose_read + length2 * ns[..., :, None] * nr[..., None, :]
+    return pose_read @ np.linalg.inv(read_read)

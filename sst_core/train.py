@@ -59,6 +59,7 @@ class Trainer:
             base_rotations=config.base_rotations,
             context=config.context,
             foreign_channel=config.foreign_channel,
+            base_stretch=config.base_stretch,
         )
         self.generator = build_generator(config.method, self.model_config)
         if config.init:
@@ -72,7 +73,7 @@ class Trainer:
         self.g = distributed.parallel(self.generator, self.processes)
         self.d = distributed.parallel(self.discriminator, self.processes)
         self.torch_rng = torch.Generator().manual_seed(config.seed * 1000 + self.rank)
-        reads_base = getattr(self.generator, "reads_base", False)
+        reads_base = self.generator.reads_base
         if config.task == "depose" and not reads_base:
             raise ValueError(
                 f"the de-posing task trains a base-reading model (sst_residual), "

@@ -108,6 +108,10 @@ class TrainConfig:
         identity, as on a template with no neutral mesh of the pose (the meshings of
         ``meshing_share``), or from the pose's neutral mesh
         (:attr:`sst_core.model.ModelConfig.foreign_channel`).
+    base_stretch : bool
+        A base-reading model's base turns the identity's edges by each vertex's whole map
+        from the pose's neutral mesh, stretch included
+        (:attr:`sst_core.model.ModelConfig.base_stretch`).
     loss : str
         ``"paper"`` (the paper's weighted reconstruction, edge, distance and adversarial
         terms, :class:`~sst_core.losses.LossWeights`) or ``"npt"`` (Neural Pose
@@ -169,6 +173,7 @@ class TrainConfig:
     base_rotations: str = "identity"
     context: tuple = ()
     foreign_channel: bool = False
+    base_stretch: bool = False
     loss: str = "paper"
     task: str = "transfer"
     init: str = ""

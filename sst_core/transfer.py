@@ -153,16 +153,16 @@ def prepare_identity(
     faces_t = _faces_for(model, faces, identity.device)
     given = identity
     if fit is None:
-        fit = getattr(model, "fit_anny", False)
+        fit = model.fit_anny
     weights, original, mapped = None, identity, False
     if template is not None:
         weights = template_weights(template, identity, faces)
-        if getattr(model, "reads_base", False) and fit and not neutral:
+        if model.reads_base and fit and not neutral:
             neutrals = through_map(template, identity.detach().cpu().numpy(), faces)
             if neutrals is not None:
                 identity = torch.as_tensor(neutrals, dtype=identity.dtype, device=identity.device)
                 given, neutral, mapped = identity, True, True
-    if getattr(model, "reads_base", False) and not neutral:
+    if model.reads_base and not neutral:
         identity = model.depose(identity, faces_t, fit=fit, learnt=deposer_run(model))
         given, neutral = identity, True  # the mirror image is the de-posed one's
     frame = identity_frame(identity, weights)
@@ -178,13 +178,11 @@ def prepare_identity(
             model, original, faces, neutral=False, mirror=mirror, fit=False,
             network_vertices=network_vertices, template=template,
         )  # fmt: skip
-    if getattr(model, "mirror_average", False) if mirror is None else mirror:
+    if model.mirror_average if mirror is None else mirror:
         twin, n = None, given.shape[1]
         if faces_t is not None:
             faces_np = faces_t.cpu().numpy()
-            reference = (
-                model.reference_for(faces_np, n) if hasattr(model, "reference_for") else None
-            )
+            reference = model.reference_for(faces_np, n)
             twin = topology_mirror_map(faces_np, n, reference)
         if twin is not None:
             image = mirror_image(given, twin)
@@ -267,10 +265,10 @@ def prepare_source(
         identity was de-posed through the map, through that map (:mod:`sst_core.foreign`);
         False: the learnt de-poser. None: the model's ``fit_anny``.
     """
-    if not getattr(model, "reads_base", False) or model.config.base_rotations == "identity":
+    if not model.reads_base or model.config.base_rotations == "identity":
         return PreparedSource(None)
     if fit is None:
-        fit = getattr(model, "fit_anny", False)
+        fit = model.fit_anny
     frames = frames.detach().cpu().double()
     weights = None if prepared.weights is None else prepared.weights.cpu().double()
     canonical = identity_frame(frames, weights).to_canonical(frames).numpy()  # (K, V, 3)
@@ -301,7 +299,7 @@ def deform_world(
         )
     frame = pose_frame(pose, prepared.canonical, prepared.weights)
     inputs = canonical_inputs(pose, frame, prepared.faces)
-    if getattr(model, "reads_base", False):
+    if model.reads_base:
         if source is None:  # each frame de-posed on its own
             learnt = deposer_run(model)
             inputs = model.with_base(
@@ -321,7 +319,7 @@ def deform_world(
         out = fast_deform(model, inputs, prepared.style)
     else:
         out = model.deform(inputs, prepared.style)
-    if getattr(model, "reads_base", False):
+    if model.reads_base:
         out = model.smooth_correction(out, inputs, prepared.faces)
     out = frame.to_world(out.to(pose.dtype))
     if prepared.mirrored is None:

@@ -103,8 +103,8 @@ def method_track(
         source = spec.source
     else:
         model = load_model(spec.checkpoint)
-        mirror = spec.mirror or getattr(model, "mirror_average", False)
-        fits = getattr(model, "fit_anny", False) and spec.fit
+        mirror = spec.mirror or model.mirror_average
+        fits = model.fit_anny and spec.fit
         # the mirror average and the fitted de-posing are other outputs of the same
         # weights, and every frame reads the moving body prepared from frame 0: other caches
         fingerprint = model.checkpoint.sha256 + (":mirror" if mirror else "")

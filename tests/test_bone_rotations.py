@@ -128,3 +128,20 @@ def test_the_identity_s_build_stays_where_the_bones_turn_it():
 
     assert degrees_off(bones=weights) < 2.5
     assert degrees_off() > 10.0
+
+
+def test_the_stretch_of_the_pose_comes_across_where_rotations_drop_it():
+    # the pose stretches the body as a whole: each 1-ring's map from the rest mesh is that
+    # linear map, which rotations alone cannot give (the normal, held to the pose's, is
+    # what keeps the stretched base from being the pose exactly)
+    verts, faces = tube()
+    stretch = rotation([0.3, 1.0, 0.2], 40.0) @ np.diag([1.25, 0.85, 1.1])
+    pose = verts @ stretch.T
+    transfer = RotationTransfer(faces, len(verts))
+
+    def error(base):
+        return np.abs((base - base.mean(0)) - (pose - pose.mean(0))).max()
+
+    stretched = error(transfer(verts[None], pose[None], rest=verts[None], stretch=True)[0])
+    turned = error(transfer(verts[None], pose[None], rest=verts[None])[0])
+    assert stretched < 0.1 * turned and turned > 0.02
