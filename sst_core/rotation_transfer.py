@@ -69,6 +69,12 @@ class RotationTransfer:
         self.neighbour_mean = (sp.diags(1.0 / np.maximum(degree, 1.0)) @ adjacency).tocsr()
         self.neighbour_mean32 = self.neighbour_mean.astype(np.float32)  # for float32 fields
 
+    def ring_sum(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``sum x y^T`` over each vertex's half-edges: ``(B, H, 3)`` twice -> ``(B, V, 3, 3)``."""
+        b, h = x.shape[0], len(self.src)
+        outer = (x[..., :, None] * y[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
+        return (self.gather @ outer).reshape(self.n_vertices, b, 3, 3).transpose(1, 0, 2, 3)
+
     def __call__(
         self,
         identity: np.ndarray,
@@ -109,8 +115,7 @@ class RotationTransfer:
         for step in range(iterations):
             d = x[:, self.src] - x[:, self.dst]  # (B, H, 3) edges of the pose, then the fit
             f = read if step == 0 else e  # (B, H, 3)
-            outer = (f[..., :, None] * d[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
-            cov = (self.gather @ outer).reshape(n, b, 3, 3).transpose(1, 0, 2, 3)  # (B, V, 3, 3)
+            cov = self.ring_sum(f, d)  # (B, V, 3, 3)
             if step == 0 and bones is not None:
                 rot = bone_rotations(cov, bones)  # (B, V, 3, 3)
             else:
@@ -167,13 +172,8 @@ def one_ring_maps(read, pose_edges, transfer: RotationTransfer, rest, pose) -> n
     base alone came 13.4 mm from the pose against 20.0 with rotations, on unseen anny
     identities 9.4 mm centred against 11.2 (docs/HISTORY.md).
     """
-    b, n, h = pose_edges.shape[0], transfer.n_vertices, len(transfer.src)
-
-    def summed(x, y):  # sum of x y^T over each vertex's half-edges, (B, V, 3, 3)
-        outer = (x[..., :, None] * y[..., None, :]).transpose(1, 0, 2, 3).reshape(h, 9 * b)
-        return (transfer.gather @ outer).reshape(n, b, 3, 3).transpose(1, 0, 2, 3)
-
-    read_read, pose_read = summed(read, read), summed(pose_edges, read)
+    n = transfer.n_vertices
+    read_read, pose_read = transfer.ring_sum(read, read), transfer.ring_sum(pose_edges, read)
     degree = np.maximum(np.bincount(transfer.src, minlength=n), 1)[None, :, None, None]
     length2 = np.trace(read_read, axis1=-2, axis2=-1)[..., None, None] / degree
     normal_rest = vertex_normals(torch.tensor(np.asarray(rest)), transfer.faces)
