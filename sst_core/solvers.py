@@ -44,7 +44,6 @@ def levenberg_marquardt(state, error, linearise, apply, steps: int) -> tuple:
     return state, now
 
 
-
 def levenberg_marquardt_batch(state, error, linearise, apply, steps: int) -> tuple:
     """:func:`levenberg_marquardt` from ``B`` starts at once, each on its own path.
 
