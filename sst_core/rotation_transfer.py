@@ -122,7 +122,7 @@ class RotationTransfer:
                 rot = best_rotations(cov)  # (B, V, 3, 3)
             turn = rot
             if step == 0 and stretch and rest is not None:
-                turn = one_ring_maps(f, d, self, np.broadcast_to(q, s.shape), s)
+                turn = one_ring_maps(f, cov, self, np.broadcast_to(q, s.shape), s)
             r = np.einsum("bhij,bhj->hbi", turn[:, self.src], e).reshape(h, 3 * b)  # R_src e
             rhs = self.d_t @ r + self.lam * s.transpose(1, 0, 2).reshape(n, 3 * b)
             x = self.solve(rhs).reshape(n, b, 3).transpose(1, 0, 2)  # (B, V, 3)
@@ -161,19 +161,20 @@ def bone_rotations(covariance: np.ndarray, bones: np.ndarray) -> np.ndarray:
     return best_rotations(blend.reshape(b, n, 3, 3))
 
 
-def one_ring_maps(read, pose_edges, transfer: RotationTransfer, rest, pose) -> np.ndarray:
+def one_ring_maps(read, covariance, transfer: RotationTransfer, rest, pose) -> np.ndarray:
     """Each vertex's linear map ``A`` from its 1-ring in ``rest`` to the pose's, ``(B, V, 3, 3)``.
 
-    The least-squares ``A`` with ``d = A f`` over the vertex's half-edges (``read`` ``f``
-    and ``pose_edges`` ``d``, ``(B, H, 3)``) and its unit normal, scaled to its mean edge
-    length, mapped onto the pose's (a 1-ring is nearly flat: its edges alone leave the
-    normal's direction free). It carries the pose's stretch at a joint (LBS's, or a real
+    The least-squares ``A`` with ``d = A f`` over the vertex's half-edges (``read`` ``f``,
+    ``(B, H, 3)``; ``covariance``: ``sum f d^T``, the rotations' own,
+    :meth:`RotationTransfer.ring_sum`) and its unit normal, scaled to its mean edge length,
+    mapped onto the pose's (a 1-ring is nearly flat: its edges alone leave the normal's
+    direction free). It carries the pose's stretch at a joint (LBS's, or a real
     body's) that a rotation drops: on TOSCA's people in two poses, through anny's map, the
     base alone came 13.4 mm from the pose against 20.0 with rotations, on unseen anny
     identities 9.4 mm centred against 11.2 (docs/HISTORY.md).
     """
     n = transfer.n_vertices
-    read_read, pose_read = transfer.ring_sum(read, read), transfer.ring_sum(pose_edges, read)
+    read_read, pose_read = transfer.ring_sum(read, read), np.swapaxes(covariance, -1, -2)
     degree = np.maximum(np.bincount(transfer.src, minlength=n), 1)[None, :, None, None]
     length2 = np.trace(read_read, axis1=-2, axis2=-1)[..., None, None] / degree
     normal_rest = vertex_normals(torch.tensor(np.asarray(rest)), transfer.faces)
